@@ -2,8 +2,9 @@
 changes global JAX configuration at import).
 
 XLA's CPU runtime is kept to one intra-op thread per test process: the suite runs on two
-xdist workers on two cores, and a deadlock (all threads in futex waits) was seen twice in
-multi-threaded runs of large jitted gradients.
+xdist workers on two cores, so more threads per worker would only oversubscribe them. (A
+deadlock seen in earlier multi-threaded runs was jaxlib 0.10.x's batched-LAPACK bug, excluded
+by the pin in pyproject.toml; see benchmarks/repro_lapack_deadlock.py.)
 """
 
 import os

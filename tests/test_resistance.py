@@ -296,11 +296,9 @@ def test_large_separation_is_stokes_drag_with_oseen_coupling():
 # ------------------------------------------------------------------ gradient, switch-off
 
 
-# Marked slow: twice in this session the jitted grad of this polydisperse FTS scene hung
-# inside XLA (all threads in futex waits, no CPU use) while other runs passed in ~20 s; the
-# cause is not found yet. Run it with `pytest -m slow`. tests/test_mobility.py keeps a
-# grad-vs-finite-difference check in the default suite.
-@pytest.mark.slow
+# This test hung twice inside XLA in earlier sessions: the jaxlib 0.10.x deadlock in
+# batched LAPACK calls (see pyproject.toml and benchmarks/repro_lapack_deadlock.py),
+# now excluded by the dependency pin; it is back in the default suite.
 def test_grad_matches_finite_differences():
     """d R[entries] / d position (FTS with lubrication; the N = 12 scene has pairs in
     the switch-off band and close pairs) against central differences."""
