@@ -8,6 +8,8 @@ solver steps.
 
 from __future__ import annotations
 
+import warnings
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
@@ -83,8 +85,10 @@ def waiting_time(
         sphere: mobile sphere index.
         axis: coordinate (0: x, the flow direction; 1: y; 2: z).
         subdivisions: parts per solver step.
-        max_crossings: parts with a crossing that are root-found (static); more crossings
-            than this give NaN.
+        max_crossings: parts with a crossing that are root-found (static). More crossings
+            than this cannot be resolved: called eagerly, a single trajectory raises
+            ``ValueError`` and a batch warns (naming how many) and gives NaN for those cases;
+            under ``jax.jit`` the NaN is the only signal.
         ended_inside: what to return if the run ended (t1 or a stop condition) with the
             sphere inside the window: ``"count"`` (default: the time inside up to the end
             of the run, a lower bound), ``"nan"`` or ``"inf"``.
@@ -109,9 +113,17 @@ def waiting_time(
     x_lo, x_hi = jnp.asarray(x_lo, dtype=float), jnp.asarray(x_hi, dtype=float)
     options = dict(sphere=int(sphere), axis=axis, subdivisions=subdivisions,
                    max_crossings=max_crossings, ended_inside=ended_inside)  # fmt: skip
-    if trajectory.ts.ndim == 2:
-        return _batched_waiting_time(trajectory, x_lo, x_hi, **options)
-    return _waiting_time(trajectory, x_lo, x_hi, **options)
+    batched = trajectory.ts.ndim == 2
+    compute = _batched_waiting_time if batched else _waiting_time
+    total, overflow = compute(trajectory, x_lo, x_hi, **options)
+    if not isinstance(overflow, jax.core.Tracer) and bool(np.any(overflow)):
+        message = (f"waiting_time: more than max_crossings={max_crossings} window-edge "
+                   "crossings; pass a larger max_crossings")  # fmt: skip
+        if not batched:
+            raise ValueError(message)
+        warnings.warn(f"{message} ({int(np.sum(overflow))} of {overflow.size} runs are NaN)",
+                      RuntimeWarning, stacklevel=2)  # fmt: skip
+    return total
 
 
 @eqx.filter_jit
@@ -142,9 +154,10 @@ def _waiting_time(trajectory, x_lo, x_hi, *, sphere, axis, subdivisions, max_cro
     used = jnp.arange(max_crossings) < jnp.sum(crossing)
     parts = jax.vmap(lambda i: _time_inside(x, t_a[i], t_b[i], x_a[i], x_b[i], x_lo, x_hi))(index)
     total = plain + jnp.sum(jnp.where(used, parts, 0.0))
-    total = jnp.where(jnp.sum(crossing) > max_crossings, jnp.nan, total)
+    overflow = jnp.sum(crossing) > max_crossings
+    total = jnp.where(overflow, jnp.nan, total)
     if ended_inside != "count":
         last = x(t_end)
         still = (x_lo < last) & (last < x_hi)
         total = jnp.where(still, jnp.nan if ended_inside == "nan" else jnp.inf, total)
-    return total
+    return total, overflow

@@ -116,7 +116,7 @@ def _vector_field(scene, cache, config: _Config):
 def _solve_one(scene, cache, mobile0, t0, t1, rtol, atol, ts, config: _Config):
     """One trajectory from mobile centres ``mobile0`` (n, 3); cache from constraint.prepare."""
     _, q = sizes(config.model)
-    gluing = isinstance(config.constraint, GluingForces)
+    gluing = isinstance(getattr(config.constraint, "inner", config.constraint), GluingForces)
     dims = 2 if config.planar else 3
     y0 = dict(position=mobile0[:, :dims], nonfinite=jnp.asarray(0.0))
     trapped = [s for s in config.stops if isinstance(s, Trapped)]
@@ -178,9 +178,25 @@ def _run_batch(scene, mobile0, t0, t1, rtol, atol, ts, config):
 
 
 def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, save_velocities,
-            has_ts, adjoint, planar_ok, on_overlap) -> _Config:  # fmt: skip
-    from ._constraint import DirectElimination
-    from ._models import StokesianDynamics
+            has_ts, adjoint, planar_ok, on_overlap, contact=None) -> _Config:  # fmt: skip
+    from ._constraint import AbstractConstraint, DirectElimination
+    from ._contact import WithContact, check_contact
+    from ._models import StokesianDynamics, check_model
+    from ._scene import check_scene_argument
+
+    # Argument checks before any tracing (tests/test_bad_input.py).
+    check_scene_argument(scene, "simulate", contact)
+    if model is not None:
+        check_model(model)
+    if constraint is not None and not isinstance(constraint, AbstractConstraint):
+        raise TypeError(f"simulate: constraint must be DirectElimination(), GluingForces(...) "
+                        f"or DenseElimination(); got {type(constraint).__name__}")  # fmt: skip
+    check_contact(contact)
+    if solver is not None and not isinstance(solver, diffrax.AbstractSolver):
+        raise TypeError(f"simulate: solver must be a diffrax solver, got {solver!r}")
+    constraint = DirectElimination() if constraint is None else constraint
+    if contact is not None:
+        constraint = WithContact(constraint, contact)
 
     stops = () if stop is None else (tuple(stop) if isinstance(stop, (tuple, list)) else (stop,))
     for s in stops:
@@ -197,7 +213,7 @@ def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, sa
         raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
     return _Config(
         model=StokesianDynamics() if model is None else model,
-        constraint=DirectElimination() if constraint is None else constraint,
+        constraint=constraint,
         solver=diffrax.Tsit5() if solver is None else solver,
         stops=stops, max_steps=max_steps, planar=bool(planar), dense=bool(dense),
         save_velocities=bool(save_velocities), has_ts=has_ts,
@@ -209,8 +225,10 @@ def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, sa
 def _planarity(scene) -> tuple[bool, bool]:
     """(known, planar): whether the scene's planarity is known before run time (its arrays
     are concrete) and, if so, whether it is planar."""
-    from ._scene import _is_concrete
+    from ._scene import Scene, _is_concrete
 
+    if not isinstance(scene, Scene):
+        return False, False  # _config raises the TypeError
     leaves = (scene.mobile, scene.fixed, scene.flow, scene.external_force, scene.external_torque)
     known = _is_concrete(*leaves, scene.motions)
     return known, known and scene.is_planar()
@@ -221,7 +239,32 @@ def _times(t0, t1, rtol, atol, ts):
     ts = None if ts is None else as_float(ts)
     if ts is not None and ts.ndim != 1:
         raise ValueError(f"ts must be one-dimensional, got shape {ts.shape}")
+    _check_times(t0, t1, rtol, atol)
     return as_float(t0), as_float(t1), as_float(rtol), as_float(atol), ts
+
+
+def _check_times(t0, t1, rtol, atol) -> None:
+    """Concrete times and tolerances are checked before tracing (a NaN t1 would otherwise
+    end the run at t0 with ``successful``, a t1 < t0 integrate backwards)."""
+    from ._scene import _is_concrete
+
+    values = dict(t0=t0, t1=t1, rtol=rtol, atol=atol)
+    if not _is_concrete(*values.values()):
+        return
+    values = {name: np.asarray(v, dtype=float) for name, v in values.items()}
+    for name, value in values.items():
+        if value.shape != ():
+            raise ValueError(f"simulate: {name} must be a scalar, got shape {value.shape}")
+    if not np.isfinite(values["t0"]) or np.isnan(values["t1"]):
+        raise ValueError(f"simulate: t0 must be finite and t1 not NaN; got t0={float(t0)}, "
+                         f"t1={float(t1)}")  # fmt: skip
+    if not values["t1"] > values["t0"]:
+        raise ValueError(f"simulate: t1 must be greater than t0; got t0={float(t0)}, "
+                         f"t1={float(t1)}")  # fmt: skip
+    if not (np.isfinite(values["rtol"]) and values["rtol"] > 0):
+        raise ValueError(f"simulate: rtol must be finite and > 0, got {float(rtol)}")
+    if not (np.isfinite(values["atol"]) and values["atol"] >= 0):
+        raise ValueError(f"simulate: atol must be finite and >= 0, got {float(atol)}")
 
 
 def simulate(
@@ -243,6 +286,7 @@ def simulate(
     save_velocities: bool = False,
     adjoint=None,
     on_overlap: str = "stop",
+    contact=None,
 ) -> Trajectory:
     """Trajectory of the mobile spheres, dx/dt = U(x, t) (SPEC section 3).
 
@@ -274,6 +318,9 @@ def simulate(
             crosses ``-OVERLAP_TOLERANCE``; ``"continue"``: carry on (the lubrication stays
             clamped at ``LUBRICATION_GAP_CUTOFF``) and count the steps beyond the tolerance
             in ``Trajectory.overlap_steps_beyond_tolerance``.
+        contact: a contact model (e.g. :class:`jaxsd.Repulsion`: short-range repulsion
+            between surfaces, added to the mobile spheres' external force at every
+            evaluation); None (default): the lubrication clamp and ``on_overlap`` alone.
 
     Returns:
         :class:`Trajectory`.
@@ -284,7 +331,8 @@ def simulate(
     """
     config = _config(scene, model, constraint, solver, stop, max_steps, planar, dense,
                      save_velocities, ts is not None, adjoint,
-                     planar_ok=_planarity(scene), on_overlap=on_overlap)  # fmt: skip
+                     planar_ok=_planarity(scene), on_overlap=on_overlap,
+                     contact=contact)  # fmt: skip
     t0, t1, rtol, atol, ts = _times(t0, t1, rtol, atol, ts)
     trajectory = _run(scene, scene.mobile, t0, t1, rtol, atol, ts, config)
     return _maybe_throw(trajectory, throw)
@@ -299,6 +347,7 @@ def simulate_batch(scene, mobile_positions, **kwargs) -> Trajectory:
     if positions.ndim != 3 or positions.shape[1:] != scene.mobile.shape:
         raise ValueError(f"mobile_positions must have shape (B, {scene.n_mobile}, 3), got "
                          f"{positions.shape}")  # fmt: skip
+    _check_starts(scene, positions)
     planar = kwargs.pop("planar", None)
     known, in_plane = _planarity(scene)
     if isinstance(positions, jax.core.Tracer):
@@ -313,13 +362,43 @@ def simulate_batch(scene, mobile_positions, **kwargs) -> Trajectory:
                      kwargs.pop("max_steps", 4096), planar, kwargs.pop("dense", True),
                      kwargs.pop("save_velocities", False), kwargs.get("ts") is not None,
                      kwargs.pop("adjoint", None), planar_ok,
-                     kwargs.pop("on_overlap", "stop"))  # fmt: skip
+                     kwargs.pop("on_overlap", "stop"), kwargs.pop("contact", None))  # fmt: skip
     t0, t1, rtol, atol, ts = _times(kwargs.pop("t0", 0.0), t1, kwargs.pop("rtol", 1e-6),
                                     kwargs.pop("atol", 1e-8), kwargs.pop("ts", None))  # fmt: skip
     if kwargs:
         raise TypeError(f"simulate_batch got unexpected arguments {sorted(kwargs)}")
     trajectory = _run_batch(scene, positions, t0, t1, rtol, atol, ts, config)
     return _maybe_throw(trajectory, throw)
+
+
+def _check_starts(scene, positions) -> None:
+    """For a concrete batch of starting positions, the Scene's own checks (finite; no
+    sphere given twice; no overlap beyond ``OVERLAP_TOLERANCE``), vectorised over the batch
+    (the bed itself was checked when the scene was built), naming the batch index."""
+    from ._scene import Scene, _is_concrete
+
+    if not isinstance(scene, Scene) or not _is_concrete(positions, scene.fixed, scene.radius):
+        return
+    starts = np.asarray(positions)
+    finite = np.all(np.isfinite(starts), axis=(1, 2))
+    if not np.all(finite):
+        raise ValueError(f"mobile_positions[{int(np.argmin(finite))}] has a non-finite value")
+    n = scene.n_mobile
+    radius = np.asarray(scene.radius)
+    others = np.concatenate(
+        [starts, np.broadcast_to(np.asarray(scene.fixed_position(0.0)), (len(starts),) +
+                                 scene.fixed.shape)], axis=1)  # fmt: skip
+    distance = np.linalg.norm(starts[:, :, None, :] - others[:, None, :, :], axis=-1)
+    gap = 2.0 * distance / (radius[:n, None] + radius[None, :]) - 2.0  # (B, n, n + m)
+    pair = np.arange(len(radius))[None, :] > np.arange(n)[:, None]  # pairs i < j
+    bad = pair[None] & (gap < -OVERLAP_TOLERANCE)
+    if np.any(bad):
+        b, i, j = (int(k) for k in np.argwhere(bad)[0])
+        other = f"mobile sphere {j}" if j < n else f"fixed sphere {j - n}"
+        raise ValueError(
+            f"mobile_positions[{b}]: mobile sphere {i} and {other} overlap by "
+            f"{-gap[b, i, j]:.3g} radii (tolerance {OVERLAP_TOLERANCE:g})"
+        )
 
 
 def _maybe_throw(trajectory: Trajectory, throw: bool) -> Trajectory:

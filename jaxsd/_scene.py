@@ -14,6 +14,7 @@ under tracing (``jit``/``vmap`` of a function that builds a scene).
 from __future__ import annotations
 
 import math
+import warnings
 
 import equinox as eqx
 import jax
@@ -23,7 +24,7 @@ from jaxtyping import Array
 
 from ._constants import OVERLAP_TOLERANCE
 
-__all__ = ["Scene", "PrescribedMotion", "Oscillation", "surface_gap"]
+__all__ = ["Scene", "PrescribedMotion", "Oscillation", "surface_gap", "check_scene_argument"]
 
 
 def surface_gap(distance, radius_i, radius_j):
@@ -46,6 +47,7 @@ class PrescribedMotion(eqx.Module):
     index: int = eqx.field(static=True)
 
     def displacement(self, t) -> Array:
+        """(3,) displacement of the sphere's centre from ``scene.fixed[index]`` at time t."""
         raise NotImplementedError
 
     def velocity(self, t) -> Array:
@@ -185,18 +187,22 @@ class Scene(eqx.Module):
     # -- structure (static) -------------------------------------------------------------
     @property
     def n_mobile(self) -> int:
+        """Number of mobile spheres, n."""
         return self.mobile.shape[0]
 
     @property
     def n_fixed(self) -> int:
+        """Number of fixed spheres, m."""
         return self.fixed.shape[0]
 
     @property
     def mobile_radius(self) -> Array:
+        """(n,) radii of the mobile spheres."""
         return self.radius[: self.n_mobile]
 
     @property
     def fixed_radius(self) -> Array:
+        """(m,) radii of the fixed spheres."""
         return self.radius[self.n_mobile :]
 
     @property
@@ -263,8 +269,8 @@ class Scene(eqx.Module):
             ("external_torque", np.asarray(self.external_torque)),
         ]:
             if not np.all(np.isfinite(value)):
-                bad = np.argwhere(~np.isfinite(value))[0]
-                raise ValueError(f"Scene {name} has a non-finite value at index {tuple(bad)}")
+                bad = tuple(int(i) for i in np.argwhere(~np.isfinite(value))[0])
+                raise ValueError(f"Scene {name} has a non-finite value at index {bad}")
         if np.any(radius <= 0.0):
             raise ValueError(f"Scene radius must be > 0; sphere {int(np.argmin(radius))} has "
                              f"{radius.min()}")  # fmt: skip
@@ -272,6 +278,7 @@ class Scene(eqx.Module):
         names += [f"fixed sphere {i}" for i in range(len(fixed))]
         centres = np.concatenate([mobile, np.asarray(self.fixed_position(0.0))])
         _check_overlaps(centres, radius, names)
+        _warn_if_float32(self.mobile.dtype)
 
 
 def _check_overlaps(centres: np.ndarray, radius: np.ndarray, names: list[str]) -> None:
@@ -290,14 +297,50 @@ def _check_overlaps(centres: np.ndarray, radius: np.ndarray, names: list[str]) -
         if np.any(same):
             i, j = np.argwhere(same)[0]
             raise ValueError(
-                f"{names[start + i]} and {names[j]} are the same sphere (centre "
+                f"Scene: {names[start + i]} and {names[j]} are the same sphere (centre "
                 f"{centres[j].tolist()} given twice)"
             )
         over = upper & (gap < -OVERLAP_TOLERANCE)
         if np.any(over):
             i, j = np.argwhere(over)[0]
             raise ValueError(
-                f"{names[start + i]} and {names[j]} overlap by {-gap[i, j]:.3g} radii "
+                f"Scene: {names[start + i]} and {names[j]} overlap by {-gap[i, j]:.3g} radii "
                 f"(tolerance {OVERLAP_TOLERANCE:g}); centres {centres[start + i].tolist()} "
                 f"and {centres[j].tolist()}"
             )
+
+
+#: Why float32 is not the default (measured, tests/test_extremes.py::test_float32_*).
+FLOAT32_WARNING = (
+    "jaxsd: jax_enable_x64 is off, so the scene is float32. Far from contact float32 "
+    "agrees with float64 to ~1e-6, but near contact it fails: gaps below ~1e-7 |x| are "
+    "lost, velocities are off by ~5e-8 / gap (0.5 % at the lubrication cutoff), and "
+    "trajectories that slide at contact end with max_steps_reached or failed at the default "
+    "tolerances (rtol 1e-6 is below float32's resolution). Call "
+    "jax.config.update('jax_enable_x64', True) before building scenes."
+)
+
+
+def _warn_if_float32(dtype) -> None:
+    """A float32 scene is allowed (benchmarks compare it) but never silent."""
+    if dtype == np.float32 and not jax.config.jax_enable_x64:
+        warnings.warn(FLOAT32_WARNING, UserWarning, stacklevel=4)
+
+
+def check_scene_argument(scene, caller: str, contact=None) -> None:
+    """Checks of the ``scene`` argument of ``velocities`` / ``simulate`` before tracing:
+    its type, and a warning when nothing drives the flow (zero ambient flow, no external
+    force or torque, no prescribed bed motion, no contact model): every velocity is then
+    zero. Skipped for traced scenes."""
+    if not isinstance(scene, Scene):
+        raise TypeError(f"{caller}: scene must be a jaxsd.Scene, got {type(scene).__name__}")
+    leaves = (scene.flow, scene.external_force, scene.external_torque)
+    if contact is not None or scene.motions or not _is_concrete(*leaves):
+        return
+    if not any(np.any(np.asarray(leaf) != 0.0) for leaf in leaves):
+        warnings.warn(
+            f"{caller}: nothing drives the flow (scene.flow is zero, no external force or "
+            "torque, no prescribed motion): every velocity is zero",
+            UserWarning,
+            stacklevel=3,
+        )

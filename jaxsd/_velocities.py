@@ -3,13 +3,14 @@
 from __future__ import annotations
 
 import equinox as eqx
+import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
 from ._constraint import AbstractConstraint, DirectElimination, sizes
-from ._models import StokesianDynamics
-from ._scene import surface_gap
+from ._models import StokesianDynamics, check_model
+from ._scene import check_scene_argument, surface_gap
 
 __all__ = ["Velocities", "velocities", "mobile_min_gap"]
 
@@ -78,6 +79,7 @@ def velocities(
     constraint: AbstractConstraint | None = None,
     t=0.0,
     guess: Array | None = None,
+    contact=None,
 ) -> Velocities:
     """Velocities of the mobile spheres and gluing forces on the fixed ones.
 
@@ -93,14 +95,54 @@ def velocities(
         t: time (matters only for prescribed motion).
         guess: (n_fixed, 6) (3 at level "F") gluing forces and torques to warm-start
             :class:`GluingForces` with; ignored by the direct methods.
+        contact: a contact model (e.g. :class:`jaxsd.Repulsion`) whose force is added to
+            the mobile spheres' external force; None (default): lubrication clamp only.
 
     Returns:
         :class:`Velocities`.
+
+    Raises:
+        TypeError: ``scene``, ``model``, ``constraint`` or ``contact`` of the wrong kind.
+        ValueError / ``EquinoxRuntimeError``: a non-finite velocity (raised eagerly for
+            concrete input, by ``eqx.error_if`` under ``jit``); with the message naming
+            the likely causes. No NaN is returned silently.
     """
+    from ._contact import WithContact, check_contact
+
     model = StokesianDynamics() if model is None else model
     constraint = DirectElimination() if constraint is None else constraint
+    check_model(model)
+    check_contact(contact)
+    check_scene_argument(scene, "velocities", contact)
+    if not isinstance(constraint, AbstractConstraint):
+        raise TypeError(
+            "velocities: constraint must be DirectElimination(), GluingForces(...) or "
+            f"DenseElimination(); got {type(constraint).__name__}"
+        )
+    if contact is not None:
+        constraint = WithContact(constraint, contact)
     guess = None if guess is None else jnp.asarray(guess, dtype=float)
-    return _velocities(scene, model, constraint, jnp.asarray(t, dtype=float), guess)
+    out = _velocities(scene, model, constraint, jnp.asarray(t, dtype=float), guess)
+    return _check_finite(out)
+
+
+_NON_FINITE = (
+    "velocities: the velocity is not finite (NaN or inf). Likely causes: a scene built "
+    "under tracing with non-finite or overlapping centres (validation is skipped there), "
+    "overlaps far beyond the tolerance (the far-field mobility loses positive "
+    "definiteness), or float32 (jax_enable_x64 off) near contact"
+)
+
+
+def _check_finite(out: Velocities) -> Velocities:
+    bad = jnp.logical_not(
+        jnp.all(jnp.isfinite(out.velocity)) & jnp.all(jnp.isfinite(out.angular_velocity))
+    )
+    if not isinstance(bad, jax.core.Tracer):
+        if bool(bad):
+            raise ValueError(_NON_FINITE)
+        return out
+    return eqx.error_if(out, bad, _NON_FINITE)
 
 
 @eqx.filter_jit

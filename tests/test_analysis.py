@@ -56,6 +56,13 @@ def test_needs_dense_output(free_run):
         waiting_time(free_run, 1.0, 0.0)
 
 
+def test_too_many_crossings_is_an_error_not_a_silent_nan(free_run):
+    # The free run crosses each edge of (-4, 3.3) once: two crossings, one allowed.
+    with pytest.raises(ValueError, match="max_crossings=1"):
+        waiting_time(free_run, -4.0, 3.3, max_crossings=1)
+    np.testing.assert_allclose(waiting_time(free_run, -4.0, 3.3, max_crossings=2), 7.3)
+
+
 @pytest.mark.parametrize("d", [1.0, 0.05])
 def test_converges_with_rtol(d):
     # The run saves only its start and end, so the waiting time comes from the dense
