@@ -25,7 +25,13 @@ import math
 
 import equinox as eqx
 
-from ._constants import DEFAULT_LUBRICATION_RANGE, LUBRICATION_TAPER_FRACTION
+from ._constants import (
+    DEFAULT_LUBRICATION_RANGE,
+    LUBRICATION_GAP_CUTOFF,
+    LUBRICATION_TAPER_FRACTION,
+    TWOBODY_TABLE_CLAMP_HALF_WIDTH,
+    TWOBODY_TABLE_GAP_MIN,
+)
 
 #: Number of generalised components per sphere at each level (ARCHITECTURE.md).
 LEVEL_SIZE = {"F": 3, "FT": 6, "FTS": 11}
@@ -43,6 +49,12 @@ def minimum_lubrication_range() -> float:
     return 2.0 / (1.0 - LUBRICATION_TAPER_FRACTION)
 
 
+def minimum_lubrication_cutoff() -> float:
+    """Smallest admissible ``lubrication_cutoff``: the first gap at which the two-sphere
+    table is exact (below it the table's C1 clamp holds the values of its first node)."""
+    return TWOBODY_TABLE_GAP_MIN * math.exp(TWOBODY_TABLE_CLAMP_HALF_WIDTH)
+
+
 class StokesianDynamics(eqx.Module):
     """Stokesian Dynamics: ``R = (M^inf)^-1 + sum_pairs w(s) (R2B_exact - R2B_inf)``.
 
@@ -55,15 +67,20 @@ class StokesianDynamics(eqx.Module):
             correction, switched off smoothly (C1) over the last
             ``LUBRICATION_TAPER_FRACTION`` of the range. Must exceed
             ``2 / (1 - LUBRICATION_TAPER_FRACTION)``.
+        lubrication_cutoff: surface gaps (in mean radii) below this use the exact
+            two-sphere resistance at this gap (SPEC section 1: 1e-5). Between
+            :func:`minimum_lubrication_cutoff` (1.28e-6, the table's first exact gap)
+            and 0.1; its effect on T_w, d* and FPF is measured in docs/accuracy.md.
 
     Raises:
         ValueError: on an unknown level, a non-bool ``lubrication`` or a range that is
-            not a finite number above the minimum.
+            not a finite number above the minimum, or a cutoff outside its range.
     """
 
     level: str = eqx.field(static=True, default="FTS")
     lubrication: bool = eqx.field(static=True, default=True)
     lubrication_range: float = eqx.field(static=True, default=DEFAULT_LUBRICATION_RANGE)
+    lubrication_cutoff: float = eqx.field(static=True, default=LUBRICATION_GAP_CUTOFF)
 
     def __check_init__(self):
         _check_level(self.level)
@@ -76,6 +93,14 @@ class StokesianDynamics(eqx.Module):
             raise ValueError(
                 f"lubrication_range must exceed {minimum_lubrication_range():.4g} (contact "
                 f"plus the smooth switch-off); got {rng!r}"
+            )
+        cut = self.lubrication_cutoff
+        if isinstance(cut, bool) or not isinstance(cut, (int, float)) or not math.isfinite(cut):
+            raise ValueError(f"lubrication_cutoff must be a finite number; got {cut!r}")
+        if not minimum_lubrication_cutoff() * (1 - 1e-9) <= cut <= 0.1:
+            raise ValueError(
+                f"lubrication_cutoff must lie in [{minimum_lubrication_cutoff():.3g}, 0.1] "
+                f"(the two-sphere table's exact range); got {cut!r}"
             )
 
     @property
@@ -93,6 +118,10 @@ class _WithoutLubrication(eqx.Module):
     @property
     def lubrication_range(self) -> float:
         return 0.0
+
+    @property
+    def lubrication_cutoff(self) -> float:
+        return LUBRICATION_GAP_CUTOFF
 
 
 class RotnePragerYamakawa(_WithoutLubrication):

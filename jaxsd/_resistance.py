@@ -66,6 +66,7 @@ Policies (``_constants``):
 from __future__ import annotations
 
 import functools
+import warnings
 from typing import NamedTuple
 
 import jax
@@ -224,9 +225,9 @@ def switch_weight(s, lubrication_range):
     return t * t * (3.0 - 2.0 * t)
 
 
-def _pair_geometry(x_i, x_j, a_i, a_j, lubrication_range):
+def _pair_geometry(x_i, x_j, a_i, a_j, lubrication_range, gap_cutoff=LUBRICATION_GAP_CUTOFF):
     """Per pair: unit vector d (i -> j), switch weight, the distance for R2B_exact (gap
-    clamped at the cutoff) and for R2B_inf (true distance); out-of-range pairs are
+    clamped at ``gap_cutoff``) and for R2B_inf (true distance); out-of-range pairs are
     evaluated at the range edge (finite everything, zero weight and gradient)."""
     delta = x_j - x_i
     r2 = jnp.sum(delta * delta)
@@ -237,7 +238,7 @@ def _pair_geometry(x_i, x_j, a_i, a_j, lubrication_range):
     s = r / mean
     weight = switch_weight(s, lubrication_range)
     s_eval = jnp.where(s < lubrication_range, s, lubrication_range)
-    r_exact = mean * (2.0 + jnp.maximum(s_eval - 2.0, LUBRICATION_GAP_CUTOFF))
+    r_exact = mean * (2.0 + jnp.maximum(s_eval - 2.0, gap_cutoff))
     r_inf = mean * jnp.where(positive, s_eval, lubrication_range)
     return d, weight, r_exact, r_inf
 
@@ -267,7 +268,8 @@ def lubrication_pairs(x_i, x_j, a_i, a_j, model, *, scalars=None):
     if not model.lubrication or p == 0:
         return jnp.zeros((p, 2 * k, 2 * k), dtype=x_i.dtype)
     level = model.level
-    geometry = functools.partial(_pair_geometry, lubrication_range=model.lubrication_range)
+    geometry = functools.partial(_pair_geometry, lubrication_range=model.lubrication_range,
+                                 gap_cutoff=model.lubrication_cutoff)  # fmt: skip
     axes = (0, 0, 0 if a_i.ndim else None, 0 if a_j.ndim else None)
     d, weight, r_exact, r_inf = jax.vmap(geometry, in_axes=axes)(x_i, x_j, a_i, a_j)
     view_1, view_2 = _both_views(r_exact, a_i, a_j, scalars)
@@ -416,7 +418,7 @@ def _diagnostics(position, radius, pairs, model):
     return ResistanceDiagnostics(
         min_gap=jnp.min(gap),
         max_overlap=jnp.maximum(-jnp.min(gap), 0.0),
-        n_contact=jnp.sum(gap < LUBRICATION_GAP_CUTOFF).astype(jnp.int32),
+        n_contact=jnp.sum(gap < model.lubrication_cutoff).astype(jnp.int32),
         n_overlap_beyond_tolerance=jnp.sum(-gap > OVERLAP_TOLERANCE).astype(jnp.int32),
         n_lubricated=jnp.sum(lubricated).astype(jnp.int32),
     )
@@ -538,7 +540,30 @@ def resistance_matrix(
     out, diagnostics = _resistance_impl(
         jnp.asarray(position), jnp.asarray(radius), jnp.asarray(pairs), model, scalars, True
     )
+    _check_finite(out, diagnostics)
     return (out, diagnostics) if return_diagnostics else out
+
+
+def _check_finite(out, diagnostics) -> None:
+    """Concrete results (an eager call) are checked: a non-finite R is an error naming the
+    likely cause, never a silent NaN. Under tracing (jaxsd's own solvers, a user's jit)
+    nothing is raised: the callers turn a non-finite velocity into a result code or an
+    error, and ``diagnostics.n_overlap_beyond_tolerance`` flags the overlaps."""
+    if isinstance(out, jax.core.Tracer):
+        return
+    if out.dtype == jnp.float32 and not jax.config.jax_enable_x64:
+        from ._scene import FLOAT32_WARNING
+
+        warnings.warn(FLOAT32_WARNING, UserWarning, stacklevel=3)
+    if bool(jnp.all(jnp.isfinite(out))):
+        return
+    overlap = float(diagnostics.max_overlap)
+    raise ValueError(
+        "resistance_matrix: the result is not finite (NaN or inf). Largest overlap "
+        f"{overlap:.3g} mean radii (tolerance {OVERLAP_TOLERANCE:g}); at level FTS an "
+        "overlap between 0.2 and 0.5 (measured for two spheres) makes the far-field "
+        "mobility indefinite" + ("" if jax.config.jax_enable_x64 else "; float32 in use")
+    )
 
 
 def grand_resistance_matrix(position, radius=1.0, *, model=DEFAULT_MODEL, pairs=None, scalars=None):

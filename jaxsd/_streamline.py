@@ -120,21 +120,27 @@ def channel_3d13(position, a, b):
     return jnp.where(in_30, 0, jnp.where(in_150, 1, 2))
 
 
-def _tangential_velocity(scene, centre_position, psi, gap, model, constraint):
-    from ._velocities import velocities
-
+def _tangential_velocity(scene, centre_position, psi, gap, model, constraint, cache=None):
+    # The constraint's solve directly (not jaxsd.velocities): the bed is prepared once
+    # outside the Newton loop (``cache``), and no host callback (velocities' NaN check)
+    # enters the compiled function, so that the persistent compilation cache can store it.
+    # The finiteness is checked on the result in stagnation_angle.
+    if cache is None:
+        cache = constraint.prepare(scene, model)
     r = scene.mobile_radius[0] * (2.0 + gap)
     x = centre_position + r * jnp.stack([-jnp.cos(psi), jnp.sin(psi), 0.0 * psi])
-    moved = eqx.tree_at(lambda s: s.mobile, scene, x[None, :])
-    u = velocities(moved, model=model, constraint=constraint).velocity[0]
+    motion = constraint.solve(cache, scene, x[None, :], 0.0, model).motion
+    u = motion[0, :3] + scene.flow
     e_psi = jnp.stack([jnp.sin(psi), jnp.cos(psi), 0.0 * psi])
     return jnp.dot(u, e_psi)
 
 
 @eqx.filter_jit
 def _stagnation_newton(scene, centre_position, psi0, gap, model, constraint, iterations):
+    cache = constraint.prepare(scene, model)
+
     def f(psi):
-        return _tangential_velocity(scene, centre_position, psi, gap, model, constraint)
+        return _tangential_velocity(scene, centre_position, psi, gap, model, constraint, cache)
 
     def step(_, psi):
         value, slope = jax.jvp(f, (psi,), (jnp.ones_like(psi),))
@@ -174,7 +180,13 @@ def stagnation_angle(
                                        jnp.asarray(guess, dtype=float),
                                        jnp.asarray(gap, dtype=float), model, constraint,
                                        iterations)  # fmt: skip
-    return float(psi), float(residual)
+    psi, residual = float(psi), float(residual)
+    if not (math.isfinite(psi) and math.isfinite(residual)):
+        raise ValueError(
+            f"stagnation_angle: Newton's iteration gave a non-finite angle ({psi}, residual "
+            f"{residual}); check the scene and the guess"
+        )
+    return psi, residual
 
 
 class DividingProblem(eqx.Module):
@@ -222,16 +234,19 @@ def _angle_and_slope(problem, d, T, rtol, atol, model, constraint, max_steps):
 
 
 @eqx.filter_jit
-def _label(problem, d, t1, rtol, atol, model, constraint, max_steps):
+def _label(problem, d, t1, rtol, atol, model, constraint, max_steps, psi_s):
     """Channel label (+1 A / -1 B) of the run stopped at the centre sphere's plane; if it
-    is still lingering at t1, the sign of its polar angle."""
+    ended before (still lingering at t1, or an overlap stop), the side of the stagnation
+    angle it is on: sign(psi - psi_s). (Labelling by sign(psi) alone biased d* by ~1e-4:
+    a run sitting at the saddle is at psi ~ psi_s, not at 0.)"""
     trajectory = simulate(problem.at(d), t1=t1, planar=True, model=model,
                           constraint=constraint, rtol=rtol, atol=atol, dense=False,
                           max_steps=max_steps,
                           stop=CrossPlane(problem.centre[0], sphere=0))  # fmt: skip
     end = trajectory.position[-1, 0]
+    side = jnp.where(polar_angle(end, problem.centre) > psi_s, 1, -1)
     label = jnp.where(trajectory.result == Result.event, channel_2d11(end, problem.centre),
-                      jnp.where(polar_angle(end, problem.centre) > 0, 1, -1))  # fmt: skip
+                      side)  # fmt: skip
     return label, trajectory.result, trajectory.t_end
 
 
@@ -347,19 +362,25 @@ def dividing_offset_bisection(
     rtol: float = 1e-8,
     atol: float = 1e-10,
     max_steps: int = 8192,
+    psi_s: float | None = None,
 ) -> DividingOffset:
-    """Dividing offset by bisection on the channel label (runs stopped at x = x_centre, or at
-    ``t1``, then labelled by the sign of psi). Stops when the half-bracket is below ``tol``
-    (so the midpoint is within ``tol`` of d*)."""
+    """Dividing offset by bisection on the channel label (runs stopped at x = x_centre; a
+    run that ends before, at ``t1`` or by an overlap stop, is labelled by the sign of
+    psi - psi_s, ``psi_s`` defaulting to :func:`stagnation_angle`). Stops when the
+    half-bracket is below ``tol`` (so the midpoint is within ``tol`` of d*)."""
     model, constraint = _defaults(model, constraint)
     start = time.perf_counter()
+    if psi_s is None:
+        psi_s, _ = stagnation_angle(problem.at(0.0), problem.centre, model=model,
+                                    constraint=constraint)  # fmt: skip
+    psi_s = jnp.asarray(psi_s, dtype=float)
     lo, hi = (float(v) for v in bracket)
     args = tuple(jnp.asarray(v, dtype=float) for v in (t1, rtol, atol))
     history, solves = [], 0
     while 0.5 * (hi - lo) >= tol and solves < max_iterations:
         mid = 0.5 * (lo + hi)
         label, result, t_end = _label(problem, jnp.asarray(mid, dtype=float), *args, model,
-                                      constraint, max_steps)  # fmt: skip
+                                      constraint, max_steps, psi_s)  # fmt: skip
         solves += 1
         label = int(label)
         history.append((mid, label, float(t_end), "bisection"))

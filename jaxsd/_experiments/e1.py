@@ -11,7 +11,8 @@ Checks written to the summary:
 * ``d_star_T_check``: for the same geometry, d* again with a longer T (the finite-T error).
 
 ``quick``: one b per a (FCW_A = 0.6) plus the symmetric case b = 0 at a = 4.5, solver
-rtol 1e-6; the bisection comparison then uses the cheaper FT model for both methods.
+rtol 1e-6. The bisection comparison uses the run's model for both methods (an FT-only
+comparison used to cost two extra compilations, longer than the FTS bisection itself).
 """
 
 from __future__ import annotations
@@ -72,9 +73,10 @@ def run(out: Path, quick: bool = False, *, model=None, geometries=None, compare=
             geometries += [(a, a * (0.5 - f)) for f in fcws]
         if quick:
             geometries.insert(1, (4.5, 0.0))
-    cases = []
+    cases, newton_results = [], {}
     for a, b in geometries:
         result, residual = _newton(a, b, model, rtol)
+        newton_results[(a, b)] = result
         fcw, fpf = (0.5 * a - b) / a, fpf_2d11(a, result.d_star)
         cases.append({
             "a": a, "b": b, "fcw_A": fcw, "fpf_A": fpf, "d_star": result.d_star,
@@ -88,10 +90,11 @@ def run(out: Path, quick: bool = False, *, model=None, geometries=None, compare=
               f"FCW_A={cases[-1]['fcw_A']:.4f} solves={result.solves} "
               f"({result.wall_time:.1f} s)", flush=True)  # fmt: skip
 
-    # Newton against bisection on one geometry, same model and tolerances.
+    # Newton against bisection on one geometry, same model and tolerances (the Newton run
+    # of the cases is reused when that geometry is among them: no second solve, and the
+    # same compiled functions serve both, so the comparison adds one compilation only).
     a, b = 4.5, 4.5 * (0.5 - QUICK_FCW)
-    compare_model = StokesianDynamics(level="FT") if quick else model
-    comparison = _compare(a, b, compare_model, rtol) if compare else None
+    comparison = _compare(a, b, model, rtol, newton_results.get((a, b))) if compare else None
     if comparison is not None and not quick:
         longer, _ = _newton(a, b, model, rtol, T=T_CHECK)
         check = {"a": a, "b": b, "T": [T_END, T_CHECK],
@@ -116,8 +119,9 @@ def run(out: Path, quick: bool = False, *, model=None, geometries=None, compare=
     return path
 
 
-def _compare(a, b, model, rtol):
-    newton, _ = _newton(a, b, model, rtol)
+def _compare(a, b, model, rtol, newton=None):
+    if newton is None:
+        newton, _ = _newton(a, b, model, rtol)
     bisection = dividing_offset_bisection(_problem(a, b), bracket=(-0.5 * a, 0.5 * a),
                                           t1=T_LABEL, tol=TOL, model=model,
                                           rtol=rtol, atol=rtol * 1e-2)  # fmt: skip

@@ -1,0 +1,418 @@
+"""Benchmark harness: cost per velocity evaluation, per trajectory, per 64-offset sweep and
+compile time, for the reference scenes, model levels, constraint methods and precisions,
+with the NumPy reference in the same run (SPEC section 7). Run by hand, never as a test::
+
+    nice -n 10 python benchmarks/bench_harness.py                  # all sections, ~15 min
+    nice -n 10 python benchmarks/bench_harness.py --section eval --precision float32
+    nice -n 10 python benchmarks/bench_harness.py --section shared  # ../shared/bench scenes
+
+Sections:
+
+* ``eval``: one velocity evaluation (``constraint.solve`` jitted, the bed's ``prepare``
+  outside it, as in a trajectory step), best of several, for two spheres, 2d-11, 3d-13 and
+  random beds of 50, 100, 400 fixed spheres with one mobile (``bench_constraint.random_bed``),
+  every model level, DirectElimination and GluingForces (warm-started, as in a step), and the
+  NumPy reference (dense R of all spheres, its mobile rows solved; pairs within the
+  lubrication range listed beforehand) on the same scene.
+* ``trajectory``: one trajectory per scene (2d-11: a = 4.5, b = -0.45, d = 0.3 to the plane
+  x = a; two spheres: d = 0.1 to x = 2; 3d-13: a = 10, b = 0, (y, z) = (1, 1) to layer 2),
+  compile time and run time after compilation, steps.
+* ``sweep``: 64 offsets as one ``simulate_batch`` call (two spheres, d in [0.01, 1];
+  2d-11, d in [-2, 2]), compile and run.
+* ``shared``: the scenes of ``../shared/bench`` (N = 12, 16, 64, 256, all spheres mobile,
+  radius 1) at FTS with lubrication, beside the published Pecnut / JFSD numbers.
+
+``--precision float32`` re-runs itself in a subprocess with x64 off. Output: markdown tables
+on stdout and ``benchmarks/harness_<precision>.json``; ``--plot`` draws
+``benchmarks/figures/cost_vs_bed.png`` from the json files present.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import math
+import os
+import platform
+import sys
+import time
+from pathlib import Path
+
+HERE = Path(__file__).resolve().parent
+SHARED = HERE.parent.parent / "shared" / "bench"
+if not SHARED.exists():
+    SHARED = Path("/work/shared/bench")
+
+
+def _setup(precision):
+    import jax
+
+    jax.config.update("jax_enable_x64", precision == "float64")
+    return jax
+
+
+def best_time(fn, *args, repeat=5, budget=20.0):
+    """Compile (first call) and best run time of fn(*args); repeats stop after ``budget`` s."""
+    import jax
+
+    t = time.perf_counter()
+    jax.block_until_ready(fn(*args))
+    first = time.perf_counter() - t
+    times, spent = [], 0.0
+    for _ in range(repeat):
+        t = time.perf_counter()
+        jax.block_until_ready(fn(*args))
+        times.append(time.perf_counter() - t)
+        spent += times[-1]
+        if spent > budget:
+            break
+    return first, min(times)
+
+
+def models():
+    from jaxsd import RotnePragerYamakawa, StokesDrag, StokesianDynamics
+
+    return {
+        "StokesDrag": StokesDrag(),
+        "F (RPY)": RotnePragerYamakawa(),
+        "F + lub": StokesianDynamics(level="F"),
+        "FT": StokesianDynamics(level="FT", lubrication=False),
+        "FT + lub": StokesianDynamics(level="FT"),
+        "FTS": StokesianDynamics(level="FTS", lubrication=False),
+        "FTS + lub": StokesianDynamics(level="FTS"),
+    }
+
+
+def scenes_for_eval():
+    sys.path.insert(0, str(HERE))
+    from bench_constraint import random_bed
+
+    from jaxsd import scenes
+
+    return {
+        "two spheres": scenes.single_sphere(d=0.5, x0=-2.5),
+        "2d-11": scenes.two_d_11(4.5, -0.45, 0.3),
+        "3d-13": scenes.three_d_13(10.0, 0.0, 1.0, 1.0),
+        "random 50": random_bed(50),
+        "random 100": random_bed(100),
+        "random 400": random_bed(400),
+    }
+
+
+def reference_velocity(scene, model):
+    """NumPy reference: dense R_FU of all spheres (mobile first), mobile rows solved for
+    force- and torque-free mobile spheres with the bed still; (time, velocity (n, 3))."""
+    import numpy as np
+
+    from jaxsd import reference
+
+    t = time.perf_counter()
+    mobile, fixed = np.asarray(scene.mobile, float), np.asarray(scene.fixed, float)
+    position = np.concatenate([mobile, fixed])
+    n, total = len(mobile), len(position)
+    pairs = None
+    if model.lubrication:
+        i, j = np.triu_indices(total, 1)
+        s = np.linalg.norm(position[i] - position[j], axis=1) / 1.0
+        keep = s < model.lubrication_range
+        pairs = list(zip(i[keep].tolist(), j[keep].tolist(), strict=True))
+    r = reference.resistance_matrix(position, 1.0, model=model, pairs=pairs)
+    flow = np.asarray(scene.flow, float)
+    v_f = np.concatenate([np.tile(-flow, (total - n, 1)), np.zeros((total - n, 3))], 1).reshape(-1)
+    m = 6 * n
+    u = np.linalg.solve(r[:m, :m], -r[:m, m:] @ v_f).reshape(n, 6)[:, :3] + flow
+    return time.perf_counter() - t, u
+
+
+def section_eval(precision, out, sizes_limit=None):
+    import jax
+    import jax.numpy as jnp
+    import numpy as np
+
+    from jaxsd import DirectElimination, GluingForces
+
+    print(f"\n## Per velocity evaluation ({precision}), one mobile sphere\n")
+    print(
+        "| scene | model | direct: compile | direct: eval | gluing (warm): eval (its) | "
+        "NumPy reference: eval | reference / direct | max abs(U_jax - U_ref) |"
+    )
+    print("|---|---|---|---|---|---|---|---|")
+    rows = []
+    for scene_name, scene in scenes_for_eval().items():
+        m = scene.n_fixed
+        for model_name, model in models().items():
+            if m >= 400 and model_name not in ("F (RPY)", "FT + lub", "FTS + lub"):
+                continue
+            direct = DirectElimination()
+            cache = jax.jit(lambda s, direct=direct, model=model: direct.prepare(s, model))(scene)
+            solve = jax.jit(
+                lambda s, c, x, direct=direct, model=model: direct.solve(c, s, x, 0.0, model).motion
+            )
+            compile_s, eval_s = best_time(solve, scene, cache, scene.mobile)
+            u_jax = np.asarray(solve(scene, cache, scene.mobile))[:, :3] + np.asarray(scene.flow)
+            row = dict(
+                scene=scene_name,
+                fixed=m,
+                model=model_name,
+                precision=precision,
+                direct_compile_s=compile_s,
+                direct_eval_s=eval_s,
+            )
+            if m <= 100:
+                gluing = GluingForces()
+
+                def solve_g(s, x, guess, gluing=gluing, model=model):
+                    r = gluing.solve(None, s, x, 0.0, model, guess)
+                    return r.motion, r.gluing, r.iterations
+
+                solve_g = jax.jit(solve_g)
+                moved = scene.mobile + jnp.array([0.05, 0.0, 0.0])
+                guess = solve_g(scene, moved, None)[1]
+                _, g_s = best_time(solve_g, scene, scene.mobile, guess, repeat=3)
+                row.update(
+                    gluing_eval_s=g_s, gluing_iterations=int(solve_g(scene, scene.mobile, guess)[2])
+                )
+            if m <= 100 or model_name != "FTS + lub":
+                ref_s, u_ref = reference_velocity(scene, model)
+                row.update(reference_eval_s=ref_s, max_diff=float(np.max(np.abs(u_jax - u_ref))))
+            rows.append(row)
+            g = (
+                f"{row['gluing_eval_s'] * 1e3:.2f} ms ({row['gluing_iterations']})"
+                if "gluing_eval_s" in row
+                else "-"
+            )
+            ref = (
+                f"{row['reference_eval_s'] * 1e3:.1f} ms | "
+                f"{row['reference_eval_s'] / eval_s:.0f}x | {row['max_diff']:.1e}"
+                if "reference_eval_s" in row
+                else "- | - | -"
+            )
+            print(
+                f"| {scene_name} ({m} fixed) | {model_name} | {compile_s:.1f} s | "
+                f"{eval_s * 1e3:.3f} ms | {g} | {ref} |",
+                flush=True,
+            )
+    out["eval"] = rows
+
+
+def section_trajectory(precision, out):
+    import jax
+
+    import jaxsd
+    from jaxsd import CrossPlane, StokesianDynamics, scenes
+
+    print(f"\n## One trajectory ({precision}, DirectElimination, rtol 1e-6, atol 1e-8)\n")
+    print("| scene | model | compile + first run | run | steps (rejected) | result |")
+    print("|---|---|---|---|---|---|")
+    cases = {
+        "two spheres, d = 0.1": (scenes.single_sphere(d=0.1), CrossPlane(2.0, sphere=0)),
+        "2d-11, d = 0.3": (scenes.two_d_11(4.5, -0.45, 0.3), CrossPlane(4.5, sphere=0)),
+        "3d-13, (y, z) = (1, 1)": (
+            scenes.three_d_13(10.0, 0.0, 1.0, 1.0),
+            CrossPlane(10.0 * math.sqrt(2 / 3), sphere=0),
+        ),
+    }
+    rows = []
+    for name, (scene, stop) in cases.items():
+        for model_name in ("F + lub", "FT + lub", "FTS + lub"):
+            model = StokesianDynamics(level=model_name.split()[0])
+
+            def run(s, model=model, stop=stop):
+                return jaxsd.simulate(s, t1=2000.0, model=model, stop=stop, dense=False)
+
+            first, best = best_time(lambda s: run(s).position, scene, repeat=3)
+            tr = run(scene)
+            jax.block_until_ready(tr.position)
+            rows.append(
+                dict(
+                    scene=name,
+                    model=model_name,
+                    precision=precision,
+                    first_s=first,
+                    run_s=best,
+                    steps=int(tr.num_steps),
+                    rejected=int(tr.num_rejected_steps),
+                    result=jaxsd.Result.name(int(tr.result)),
+                )
+            )
+            print(
+                f"| {name} | {model_name} | {first:.1f} s | {best * 1e3:.0f} ms | "
+                f"{int(tr.num_steps)} ({int(tr.num_rejected_steps)}) | "
+                f"{rows[-1]['result']} |",
+                flush=True,
+            )
+    out["trajectory"] = rows
+
+
+def section_sweep(precision, out):
+    import jax
+    import numpy as np
+
+    import jaxsd
+    from jaxsd import CrossPlane, StokesianDynamics, scenes
+
+    print(f"\n## 64-offset sweep ({precision}, one simulate_batch call, FTS + lub, rtol 1e-6)\n")
+    print("| scene | compile + first run | run | run per trajectory | max steps |")
+    print("|---|---|---|---|---|")
+    rows = []
+    two = scenes.single_sphere(d=0.0)
+    offsets = np.geomspace(0.01, 1.0, 64)
+    bed = scenes.two_d_11(4.5, -0.45, 0.0)
+    cases = {
+        "two spheres, d in [0.01, 1]": (two, offsets, CrossPlane(2.0, sphere=0)),
+        "2d-11, d in [-2, 2]": (bed, np.linspace(-2.0, 2.0, 64), CrossPlane(4.5, sphere=0)),
+    }
+    model = StokesianDynamics()
+    for name, (scene, ds, stop) in cases.items():
+        start = np.asarray(scene.mobile)[None].repeat(len(ds), 0)
+        start[:, 0, 1] += ds
+
+        def run(x, scene=scene, stop=stop):
+            return jaxsd.simulate_batch(
+                scene, x, t1=2000.0, model=model, stop=stop, dense=False, planar=True
+            )
+
+        first, best = best_time(lambda x: run(x).position, start, repeat=2)
+        tr = run(start)
+        jax.block_until_ready(tr.position)
+        rows.append(
+            dict(
+                scene=name,
+                precision=precision,
+                first_s=first,
+                run_s=best,
+                max_steps=int(np.max(tr.num_steps)),
+            )
+        )
+        print(
+            f"| {name} | {first:.1f} s | {best:.2f} s | {best / 64 * 1e3:.0f} ms | "
+            f"{rows[-1]['max_steps']} |",
+            flush=True,
+        )
+    out["sweep"] = rows
+
+
+def section_shared(precision, out):
+    import jax
+    import numpy as np
+
+    from jaxsd import DirectElimination, Scene, StokesianDynamics
+
+    print(f"\n## Shared benchmark scenes ({precision}): all spheres mobile, FTS + lub\n")
+    print("| N | jaxsd compile | jaxsd eval | Pecnut (published) | JFSD (published) |")
+    print("|---|---|---|---|---|")
+    published = {
+        12: ("11 ms", "10 ms"),
+        16: ("-", "-"),
+        64: ("0.39 s", "37 ms"),
+        256: ("10.7-19.5 s", "0.57 s"),
+    }
+    rows = []
+    model = StokesianDynamics()
+    direct = DirectElimination()
+    for n in (12, 16, 64, 256):
+        position = np.load(SHARED / f"positions_N{n}.npy")
+        scene = Scene(mobile=position)
+        cache = direct.prepare(scene, model)
+        solve = jax.jit(lambda s, x, c: direct.solve(c, s, x, 0.0, model).motion)
+        compile_s, eval_s = best_time(solve, scene, scene.mobile, cache, repeat=5, budget=30.0)
+        rows.append(dict(N=n, precision=precision, compile_s=compile_s, eval_s=eval_s))
+        p, j = published[n]
+        print(f"| {n} | {compile_s:.1f} s | {eval_s * 1e3:.1f} ms | {p} | {j} |", flush=True)
+    out["shared"] = rows
+
+
+def plot(paths, target):
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    fig, ax = plt.subplots(figsize=(6.5, 4.5), constrained_layout=True)
+    for path in paths:
+        data = json.loads(path.read_text())
+        rows = [
+            r
+            for r in data.get("eval", [])
+            if r["scene"].startswith("random") or r["scene"] == "2d-11"
+        ]
+        for model in ("F (RPY)", "FT + lub", "FTS + lub"):
+            sel = sorted((r for r in rows if r["model"] == model), key=lambda r: r["fixed"])
+            if not sel:
+                continue
+            fixed = [r["fixed"] for r in sel]
+            style = "--" if data["precision"] == "float32" else "-"
+            ax.plot(
+                fixed,
+                [r["direct_eval_s"] for r in sel],
+                style,
+                marker="o",
+                label=f"jaxsd direct, {model} ({data['precision']})",
+            )
+            ref = [(r["fixed"], r["reference_eval_s"]) for r in sel if "reference_eval_s" in r]
+            if ref and data["precision"] == "float64":
+                ax.plot(
+                    *zip(*ref, strict=True),
+                    ":",
+                    marker="s",
+                    ms=3,
+                    label=f"NumPy reference (dense), {model}",
+                )
+    m = [11, 400]
+    ax.plot(m, [1e-3 * (x / 100) ** 2 for x in m], "k-", lw=0.6, label="slope 2")
+    ax.set(
+        xscale="log",
+        yscale="log",
+        xlabel="fixed spheres in the bed (one mobile)",
+        ylabel="seconds per velocity evaluation",
+        title="cost against bed size",
+    )
+    ax.legend(fontsize=6)
+    target.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(target, dpi=130)
+    plt.close(fig)
+
+
+SECTIONS = {
+    "eval": section_eval,
+    "trajectory": section_trajectory,
+    "sweep": section_sweep,
+    "shared": section_shared,
+}
+
+
+def main(argv=None) -> int:
+    parser = argparse.ArgumentParser(description="jaxsd benchmark harness")
+    parser.add_argument("--section", choices=(*SECTIONS, "all"), default="all")
+    parser.add_argument("--precision", choices=("float64", "float32"), default="float64")
+    parser.add_argument("--plot", action="store_true", help="only draw the figure")
+    args = parser.parse_args(argv)
+    if args.plot:
+        paths = sorted(HERE.glob("harness_*.json"))
+        plot(paths, HERE / "figures" / "cost_vs_bed.png")
+        return 0
+    jax = _setup(args.precision)
+    path = HERE / f"harness_{args.precision}.json"
+    out = json.loads(path.read_text()) if path.exists() else {}
+    out.update(
+        precision=args.precision,
+        date=time.strftime("%Y-%m-%d %H:%M"),
+        machine=platform.platform(),
+        cpus=os.cpu_count(),
+        jax=jax.__version__,
+        load_start=os.getloadavg(),
+    )
+    print(
+        f"machine {out['machine']}, {out['cpus']} CPUs, jax {out['jax']}, "
+        f"load {out['load_start']}, {out['date']}"
+    )
+    for name in SECTIONS if args.section == "all" else (args.section,):
+        SECTIONS[name](args.precision, out)
+    out["load_end"] = os.getloadavg()
+    print(f"load average at the end: {out['load_end']}")
+    path.write_text(json.dumps(out, indent=1))
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
