@@ -7,6 +7,7 @@ Library code never calls ``sys.exit``; only :func:`main` turns errors into exit 
 from __future__ import annotations
 
 import argparse
+import contextlib
 import importlib
 import sys
 from pathlib import Path
@@ -19,6 +20,9 @@ EXPERIMENTS = {
         "fractional particle flux, 2d-11: FPF_A against FCW_A from the dividing offset d*",
     ),
     "E2": ("e2", "fractional particle flux, 3d-13: FPF_C against FCA_C, stratified sweep"),
+    "E3": ("e3", "waiting time at a stagnation point: 2d-11, 3d-13, two spheres, noise"),
+    "E4": ("e4", "a waiting sphere perturbed by a passing one: T_w(d_p), extrema, mechanisms"),
+    "E5": ("e5", "relaunching trapped spheres: relaunch intervals of d, push/lead, probability"),
 }
 
 
@@ -37,8 +41,11 @@ examples:
   jaxsd run E0                  writes results/E0/summary.json, data and figures
   jaxsd run E0 --quick          a reduced run (a minute or two), every headline number
   jaxsd run E0 --out /tmp/res   writes /tmp/res/E0/...
+  jaxsd run E1 --no-cache       compile everything afresh (no persistent cache)
 
-`jaxsd list` names the experiments (SPEC section 6).
+`jaxsd list` names the experiments (SPEC section 6). Compiled functions are kept in a
+persistent XLA cache (--cache-dir, default $JAXSD_CACHE_DIR or ~/.cache/jaxsd/xla), so a
+second run of an experiment skips most of its compilation; --no-cache turns it off.
 """
 
 _SIMULATE_EPILOG = """\
@@ -86,6 +93,14 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--out", type=Path, default=Path("results"), help="output folder (default: results/)"
     )
+    run.add_argument(
+        "--cache-dir", type=Path, default=None, metavar="DIR",
+        help="persistent XLA compilation cache (default: $JAXSD_CACHE_DIR, else "
+        "~/.cache/jaxsd/xla); a second run skips most compilation",
+    )  # fmt: skip
+    run.add_argument(
+        "--no-cache", action="store_true", help="do not read or write the compilation cache"
+    )
     _add_simulate_parser(sub)
     return parser
 
@@ -107,9 +122,52 @@ def main(argv: list[str] | None = None) -> int:
 
     jax.config.update("jax_enable_x64", True)  # experiments run in float64
     module = importlib.import_module(f"jaxsd._experiments.{EXPERIMENTS[name][0]}")
-    summary_path = module.run(out=args.out / name, quick=args.quick)
+    with _compilation_cache(None if args.no_cache else _cache_dir(args.cache_dir)):
+        summary_path = module.run(out=args.out / name, quick=args.quick)
     print(f"{name}: wrote {summary_path}")
     return 0
+
+
+def _cache_dir(given: Path | None) -> Path:
+    """``--cache-dir``, else ``$JAXSD_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxsd/xla``
+    (``~/.cache/jaxsd/xla``)."""
+    import os
+
+    if given is not None:
+        return given
+    if os.environ.get("JAXSD_CACHE_DIR"):
+        return Path(os.environ["JAXSD_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "jaxsd" / "xla"
+
+
+@contextlib.contextmanager
+def _compilation_cache(path: Path | None):
+    """JAX's persistent compilation cache in ``path`` for the duration of one experiment
+    (``None``: leave it off). An experiment compiles a handful of large functions (E1 quick:
+    about a minute of XLA compilation on 2 cores, against seconds of solving); with the
+    cache a second run loads them instead. The previous setting is restored afterwards, so
+    an in-process caller (tests) is left as it was."""
+    if path is None:
+        yield
+        return
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache
+
+    previous = jax.config.jax_compilation_cache_dir
+    try:
+        path.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        print(f"jaxsd: compilation cache off ({error})", file=sys.stderr)
+        yield
+        return
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    compilation_cache.reset_cache()  # the cache is set up once per process: redo it here
+    try:
+        yield
+    finally:
+        jax.config.update("jax_compilation_cache_dir", previous)
+        compilation_cache.reset_cache()
 
 
 # -- jaxsd simulate SCENE.toml -------------------------------------------------------------

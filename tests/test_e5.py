@@ -1,0 +1,133 @@
+"""E5: trap scene builders, settling, the relaunch criterion and the push/lead rule."""
+
+import math
+
+import jax.numpy as jnp
+import numpy as np
+import pytest
+
+import jaxsd
+from jaxsd import scenes
+from jaxsd._relaunch import (
+    NONE,
+    RELEASE_MARGIN,
+    bisect_brackets,
+    crossing_mechanism,
+    label_intervals,
+    pair_trap,
+    relaunch,
+    release_plane,
+    settle,
+    trap_plane,
+    trapped_start,
+)
+
+
+def _min_pair_gap(centres):
+    c = np.asarray(centres)
+    d = np.linalg.norm(c[:, None] - c[None, :], axis=-1)
+    return np.min(d[np.triu_indices(len(c), 1)]) - 2.0
+
+
+@pytest.mark.parametrize("r,theta_deg", [(2.0, 0.0), (2.0, 25.0), (2.6, 10.0), (3.0, 30.0)])
+def test_trap_2d_geometry_and_traceable_twin(r, theta_deg):
+    theta = math.radians(theta_deg)
+    s = scenes.trap_2d(r, theta, d=-0.7, gap=1e-2)
+    fixed, mobile = np.asarray(s.fixed), np.asarray(s.mobile)
+    assert fixed.shape == (2, 3) and mobile.shape == (2, 3)
+    assert np.linalg.norm(fixed[0] - fixed[1]) == pytest.approx(r, abs=1e-14)
+    # the twin used inside vmapped sweeps gives the same numbers
+    np.testing.assert_allclose(np.asarray(pair_trap(r, theta)), fixed, atol=1e-15)
+    np.testing.assert_allclose(np.asarray(trapped_start(jnp.asarray(fixed), 1e-2)), mobile[0],
+                               atol=1e-14)  # fmt: skip
+    # the trapped sphere is upstream of the pair's midpoint, gap 1e-2 to both, no overlaps
+    assert mobile[0, 0] < fixed[:, 0].mean()
+    np.testing.assert_allclose(np.linalg.norm(fixed - mobile[0], axis=1), 2.01, atol=1e-14)
+    # (the two fixed spheres touch when r = 2)
+    assert _min_pair_gap(np.concatenate([fixed, mobile])) >= min(r - 2.0, 1e-2) - 1e-12
+    np.testing.assert_allclose(mobile[1], [-5.0, -0.7, 0.0])
+
+
+def test_trap_in_two_d_11_and_triangle_counts():
+    a = 8.0
+    s = scenes.trap_in_two_d_11(a, 0.0, 2.0, math.radians(20.0), d=0.3)
+    fixed = np.asarray(s.fixed)
+    assert fixed.shape == (12, 3) and np.asarray(s.mobile).shape == (2, 3)
+    _, centre = scenes.two_d_11_bed(a, 0.0)
+    np.testing.assert_allclose(np.asarray(pair_trap(2.0, math.radians(20.0), centre)),
+                               fixed[-2:], atol=1e-14)  # fmt: skip
+    assert _min_pair_gap(np.concatenate([fixed, np.asarray(s.mobile)])) >= -1e-12  # r = 2
+    t = scenes.triangle_trap_3d(2.0, y=0.4, z=0.0)
+    fixed3 = np.asarray(t.fixed)
+    assert fixed3.shape == (3, 3) and np.all(fixed3[:, 0] == 0.0)
+    side = np.linalg.norm(fixed3[:, None] - fixed3[None], axis=-1)[np.triu_indices(3, 1)]
+    np.testing.assert_allclose(side, 2.0, atol=1e-14)
+    assert _min_pair_gap(np.concatenate([fixed3, np.asarray(t.mobile)])) >= -1e-12
+
+
+def test_bisect_brackets_and_intervals():
+    def labels(d):
+        return (d > 0.3) & (d < 1.7)
+
+    grid = np.linspace(-1.0, 3.0, 9)  # step 0.5
+    lab = labels(grid)
+    steps = np.flatnonzero(lab[:-1] != lab[1:])
+    lo, hi, rounds = bisect_brackets(labels, grid[steps], grid[steps + 1], lab[steps], 1e-6)
+    assert np.all(hi - lo <= 1e-6) and rounds == math.ceil(math.log2(0.5 / 1e-6))
+    np.testing.assert_allclose(0.5 * (lo + hi), [0.3, 1.7], atol=1e-6)
+    found = label_intervals(grid, lab, dict(zip(steps.tolist(), 0.5 * (lo + hi), strict=True)))
+    np.testing.assert_allclose(found, [[0.3, 1.7]], atol=1e-6)
+    assert label_intervals(grid, grid > 2.2) == [[2.25, 3.0]]  # open at the grid's end
+
+
+def test_push_lead_rule_on_free_translation():
+    # No fixed spheres and no forces: both spheres translate with the flow exactly, so the
+    # trapped one (sphere 0, from x = -3) crosses x = 0 at t = 3 exactly.
+    ahead = jaxsd.Scene(mobile=[[-3.0, 0.0, 0.0], [-1.0, 6.0, 0.0]])
+    behind = jaxsd.Scene(mobile=[[-3.0, 0.0, 0.0], [-4.5, 6.0, 0.0]])
+    for scene, lead in ((ahead, 2.0), (behind, -1.5)):
+        trajectory = jaxsd.simulate(scene, t1=5.0, rtol=1e-10, atol=1e-12)
+        t_cross, got, y = crossing_mechanism(trajectory, 0.0)
+        assert float(t_cross) == pytest.approx(3.0, abs=1e-9)
+        assert float(got) == pytest.approx(lead, abs=1e-9)
+        assert float(y) == pytest.approx(0.0, abs=1e-12)
+    never, *_ = crossing_mechanism(trajectory, 10.0)
+    assert not np.isfinite(float(never))
+
+
+@pytest.fixture(scope="module")
+def settled_trap():
+    """r = 2, theta = 0: the symmetric trap; the trapped sphere settled alone."""
+    fixed = np.asarray(scenes.trap_2d_bed(2.0, 0.0))
+    start = np.asarray(scenes.trap_2d(2.0, 0.0).mobile)[:1]
+    result = settle(jaxsd.Scene(mobile=start, fixed=fixed), fixed)
+    return fixed, result
+
+
+def test_settling_holds_on_the_symmetry_line(settled_trap):
+    fixed, result = settled_trap
+    assert bool(result.held) and bool(result.decided)
+    rest = np.asarray(result.position)
+    # symmetric trap: rests on y = 0, just touching both (gap below the start gap 1e-2)
+    assert abs(rest[1]) < 1e-10
+    gaps = np.asarray(result.gaps)
+    assert np.all(np.abs(gaps) < 1e-3) and gaps[0] == pytest.approx(gaps[1], abs=1e-10)
+    assert rest[0] == pytest.approx(-math.sqrt(3.0), abs=1e-3)
+
+
+def test_relaunch_criterion_no_passer_and_pulled_out(settled_trap):
+    fixed, result = settled_trap
+    rest = np.asarray(result.position)[None]
+    alone = relaunch(jaxsd.Scene(mobile=rest, fixed=fixed), fixed, t1=40.0)
+    assert not bool(alone.relaunched) and int(alone.mechanism) == NONE
+    assert not np.isfinite(float(alone.t_release))
+    # An external force along +y (1.6 times the Stokes drag at unit speed) pulls it over
+    # the upper fixed sphere and downstream: relaunched, crossing above the trap centre.
+    force = np.array([[0.0, 30.0, 0.0]])
+    pulled = jaxsd.Scene(mobile=rest, fixed=fixed, external_force=force)
+    out = relaunch(pulled, fixed, t1=40.0)
+    assert bool(out.relaunched) and float(out.side) == 1.0
+    assert float(out.t_cross) < float(out.t_release) < 40.0
+    assert int(out.mechanism) == NONE  # no passer: no push or lead
+    assert float(release_plane(fixed)) == pytest.approx(RELEASE_MARGIN)
+    assert float(trap_plane(fixed)) == pytest.approx(0.0)
