@@ -13,6 +13,7 @@ from . import scenes as scenes
 from ._analysis import waiting_time as waiting_time
 from ._constraint import DirectElimination as DirectElimination
 from ._constraint import GluingForces as GluingForces
+from ._contact import Repulsion as Repulsion
 from ._dynamics import Trajectory as Trajectory
 from ._dynamics import simulate as simulate
 from ._dynamics import simulate_batch as simulate_batch
@@ -28,6 +29,7 @@ from ._scene import Scene as Scene
 from ._scenefile import SceneFile as SceneFile
 from ._scenefile import ScenefileError as ScenefileError
 from ._scenefile import read_scene_file as read_scene_file
+from ._settings import settings_for as settings_for
 from ._sharding import sharded_vmap as sharded_vmap
 from ._stops import CrossPlane as CrossPlane
 from ._stops import LeaveBox as LeaveBox
