@@ -84,9 +84,13 @@ def models():
 
 
 def scenes_for_eval():
-    sys.path.insert(0, str(HERE))
-    from bench_constraint import random_bed
+    import jax
 
+    sys.path.insert(0, str(HERE))
+    x64 = jax.config.jax_enable_x64
+    from bench_constraint import random_bed  # its import switches x64 on: restore it
+
+    jax.config.update("jax_enable_x64", x64)
     from jaxsd import scenes
 
     return {
@@ -140,6 +144,7 @@ def section_eval(precision, out, sizes_limit=None):
     rows = []
     for scene_name, scene in scenes_for_eval().items():
         m = scene.n_fixed
+        assert scene.fixed.dtype == np.dtype(precision), (scene_name, scene.fixed.dtype)
         for model_name, model in models().items():
             if m >= 400 and model_name not in ("F (RPY)", "FT + lub", "FTS + lub"):
                 continue

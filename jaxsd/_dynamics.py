@@ -27,7 +27,7 @@ import optimistix as optx
 
 from ._constants import OVERLAP_TOLERANCE
 from ._constraint import GluingForces, sizes
-from ._stops import CrossPlane, LeaveBox, Result, StopCondition, Trapped
+from ._stops import CrossPlane, EventBisection, LeaveBox, Result, StopCondition, Trapped
 from ._trajectory import Trajectory, _embed, _trajectory
 from ._velocities import mobile_min_gap
 
@@ -149,7 +149,7 @@ def _solve_one(scene, cache, mobile0, t0, t1, rtol, atol, ts, config: _Config):
         else:
             conds.append(stop.cond_fn(_embed))
         directions.append(stop.event_direction)
-    event = diffrax.Event(conds, optx.Newton(rtol=1e-12, atol=1e-12), directions)
+    event = diffrax.Event(conds, EventBisection(rtol=1e-13, atol=1e-13), directions)
 
     main = diffrax.SubSaveAt(ts=ts) if config.has_ts else diffrax.SubSaveAt(t0=True, t1=True)
     steps = diffrax.SubSaveAt(t0=True, steps=True, fn=lambda t, y, args: gap(t, y, args))

@@ -8,8 +8,12 @@ Continuous conditions are root-found on the solver's dense interpolant, so a run
 
 from __future__ import annotations
 
+from typing import Any
+
 import equinox as eqx
+import jax
 import jax.numpy as jnp
+import optimistix as optx
 from jaxtyping import Array
 
 __all__ = ["Result", "StopCondition", "CrossPlane", "LeaveBox", "Trapped"]
@@ -160,3 +164,54 @@ class Trapped(StopCondition):
     @property
     def event_direction(self):
         return True
+
+
+class EventBisection(optx.AbstractRootFinder):
+    """Root finder for the stop events: bisection on the step ``[lower, upper]`` in which
+    diffrax saw the triggered condition change sign.
+
+    diffrax hands the root finder every condition at once (those that did not trigger are
+    zeroed), so their sum is the triggered one. ``optx.Newton`` started at the step's end
+    sometimes left the step (the dense interpolant is a polynomial that is only meaningful
+    inside it) and ended the run as ``failed`` a little past the plane (E3: 12 of ~1200 runs;
+    reproduced one at a time). Bisection keeps the sign change bracketed, so it cannot fail;
+    it stops on the bracket width alone (``atol + rtol |t|``, at least 8 ulps of t; about 40
+    halvings of a step)
+    and returns the end of the bracket on the triggered side, so the run ends with the
+    condition met (a crossing sphere on or just past its plane). Gradients of the event time
+    come from the implicit function theorem in ``optx.root_find``, not from the iterations.
+    """
+
+    rtol: float
+    atol: float
+    norm: Any = optx.max_norm
+
+    def _value(self, fn, t, args):
+        value, _ = fn(t, args)
+        return sum(jnp.asarray(v, float) for v in jax.tree_util.tree_leaves(value))
+
+    def init(self, fn, y, args, options, f_struct, aux_struct, tags):
+        lower = jnp.asarray(options["lower"], float)
+        upper = jnp.asarray(options["upper"], float)
+        return (lower, upper, self._value(fn, lower, args) < 0)
+
+    def step(self, fn, y, args, options, state, tags):
+        lower, upper, lower_negative = state
+        middle = lower + 0.5 * (upper - lower)
+        value, aux = fn(middle, args)
+        negative = sum(jnp.asarray(v, float) for v in jax.tree_util.tree_leaves(value)) < 0
+        same_side = negative == lower_negative
+        lower = jnp.where(same_side, middle, lower)
+        upper = jnp.where(same_side, upper, middle)
+        return upper, (lower, upper, lower_negative), aux
+
+    def terminate(self, fn, y, args, options, state, tags):
+        lower, upper, _ = state
+        # Floor at a few ulps of t, so that float32 runs terminate too.
+        scale = jnp.maximum(self.atol + self.rtol * jnp.abs(upper),
+                            8 * jnp.finfo(upper.dtype).eps * jnp.abs(upper))  # fmt: skip
+        done = upper - lower <= scale
+        return done, optx.RESULTS.successful
+
+    def postprocess(self, fn, y, aux, args, options, state, tags, result):
+        return y, aux, {}

@@ -131,3 +131,20 @@ def test_relaunch_criterion_no_passer_and_pulled_out(settled_trap):
     assert int(out.mechanism) == NONE  # no passer: no push or lead
     assert float(release_plane(fixed)) == pytest.approx(RELEASE_MARGIN)
     assert float(trap_plane(fixed)) == pytest.approx(0.0)
+
+
+def test_clopper_pearson_interval():
+    from jaxsd._experiments.e5 import clopper_pearson
+
+    # k = 0: the upper limit solves (1 - p)^n = 0.025 exactly.
+    low, high = clopper_pearson(0, 143)
+    assert low == 0.0 and high == pytest.approx(1.0 - 0.025 ** (1.0 / 143), rel=1e-10)
+    # Symmetry k <-> n - k, and the interval contains k / n.
+    low, high = clopper_pearson(3, 40)
+    low2, high2 = clopper_pearson(37, 40)
+    assert low == pytest.approx(1.0 - high2, rel=1e-10) and high == pytest.approx(1.0 - low2)
+    assert low < 3 / 40 < high
+    # Published value (Clopper & Pearson 1934 table; also scipy's binomtest): k = 5, n = 20
+    # gives [0.0866, 0.4910].
+    low, high = clopper_pearson(5, 20)
+    assert (round(low, 4), round(high, 4)) == (0.0866, 0.4910)

@@ -25,9 +25,11 @@ All runs: FTS with lubrication, direct elimination, float64; planar scenes integ
 
 ``quick``: theta = 0, 10, 20 (r = 2) and r = 2.5, 3 (theta = 10), d grid step 0.4 on
 [-4, 4], bisection to 2e-2; medium d grid step 0.4; two 3-D passers; 48 Monte Carlo
-samples. Full (sized for ~40 min on the shared 2-core machine): theta = 0, 5, 10, 15, 18,
-19, 20, 20.5 and (r, theta) = (2.5, 20), (3, 20) besides, bisection to 2e-3 (medium 1e-2),
-theta_c for r = 2, 2.5, 3, six 3-D passers, 160 Monte Carlo samples.
+samples. Full (sized for ~40 min on a quiet 2-core machine): theta = 0, 5, 10, 15, 18,
+19, 20, 20.5 for r = 2; r = 2.25, 2.5, 2.75, 3 at theta = 10 and at theta = 20; bisection
+to 1e-3 (medium 1e-2), theta_c for r = 2, 2.5, 3, six 3-D passers, 2000 Monte Carlo
+samples. The relaunch probability comes with its binomial standard error and the exact
+(Clopper-Pearson) 95 % interval, which stays meaningful when no sample relaunches.
 """
 
 from __future__ import annotations
@@ -78,18 +80,18 @@ def _config(quick: bool) -> dict:
             medium_grid=np.linspace(-3.8, 3.8, 20), mc_samples=48, theta_c_rs=(2.0,),
             theta_c_tol=1.0, triangle=((2.5, 0.0, 1.0), (2.5, 0.0, -1.0)), chunk=16,
         )  # fmt: skip
-    # Sized to finish in ~40 min on a 2-core machine shared with other jobs.
+    # Sized to finish in ~40 min on a quiet 2-core machine.
     triangle = tuple((r, 0.0, z) for r in TRIANGLE_R for z in (-1.0, 1.0))
     return dict(
         thetas=(0.0, 5.0, 10.0, 15.0, 18.0, 19.0, 20.0, 20.5),
-        rs=(2.0, 2.5, 3.0),
-        extra=((2.5, 20.0), (3.0, 20.0)),
+        rs=(2.0, 2.25, 2.5, 2.75, 3.0),
+        extra=((2.25, 20.0), (2.5, 20.0), (2.75, 20.0), (3.0, 20.0)),
         d_grid=np.linspace(-4.0, 4.0, 21),
-        tol=2e-3,
+        tol=1e-3,
         medium_thetas=(0.0, 10.0, 20.0),
         medium_grid=np.linspace(-3.8, 3.8, 20),
         medium_tol=1e-2,
-        mc_samples=160,
+        mc_samples=2000,
         theta_c_rs=(2.0, 2.5, 3.0),
         theta_c_tol=0.25,
         triangle=triangle,
@@ -249,6 +251,19 @@ def _theta_critical(geometry, rs, tol, chunk):
     ]
 
 
+def clopper_pearson(k: int, n: int, level: float = 0.95) -> tuple[float, float]:
+    """Exact (Clopper-Pearson) two-sided confidence interval of a binomial proportion k / n.
+    Reported beside the standard error because that is degenerate at k = 0."""
+    from scipy.stats import beta
+
+    if n == 0:
+        return float("nan"), float("nan")
+    tail = (1.0 - level) / 2.0
+    low = 0.0 if k == 0 else float(beta.ppf(tail, k, n - k + 1))
+    high = 1.0 if k == n else float(beta.ppf(1.0 - tail, k + 1, n - k))
+    return low, high
+
+
 def _monte_carlo(geometry, samples, chunk, rng):
     r = rng.uniform(2.0, 3.0, samples)
     theta = np.deg2rad(rng.uniform(0.0, 30.0, samples))
@@ -280,8 +295,9 @@ def _monte_carlo(geometry, samples, chunk, rng):
     f = float(held.mean())
     counts = {MECHANISMS[m]: int(np.sum(relaunched & (np.asarray(mechanism) == m)))
               for m in (1, 2)}  # fmt: skip
+    low, high = clopper_pearson(int(relaunched.sum()), n)
     summary = {
-        "value": p, "stderr": stderr,
+        "value": p, "stderr": stderr, "ci95": [low, high],
         "distribution": f"r ~ U[2, 3], theta ~ U[0, 30 deg], d ~ U[-{MC_HALF_WIDTH}, "
                         f"{MC_HALF_WIDTH}], independent; value = P(relaunched | trap holds);"
                         " a trap holds if the sphere settles and does not leave by itself "
@@ -368,8 +384,10 @@ def run(out: Path, quick: bool = False, *, model=None, config=None) -> Path:
     probability, mc_data = _monte_carlo(pair, cfg["mc_samples"], cfg["chunk"],
                                         np.random.default_rng(SEED))  # fmt: skip
     walls["probability"] = time.perf_counter() - t
+    low, high = probability["ci95"]
     print(f"E5 probability: {probability['value']:.4f} +- {probability['stderr']:.4f} "
-          f"(held {probability['held']}/{probability['samples']})", flush=True)  # fmt: skip
+          f"(95 % interval [{low:.4f}, {high:.4f}]; held {probability['held']}/"
+          f"{probability['samples']})", flush=True)  # fmt: skip
 
     t = time.perf_counter()
     examples = _examples(out, pair, cfg["d_grid"], coarse, rs, ths, rests, k_held)
