@@ -22,9 +22,10 @@ Sections:
 * ``shared``: the scenes of ``../shared/bench`` (N = 12, 16, 64, 256, all spheres mobile,
   radius 1) at FTS with lubrication, beside the published Pecnut / JFSD numbers.
 
-``--precision float32`` re-runs itself in a subprocess with x64 off. Output: markdown tables
+``--precision float32`` runs with x64 off. Output: markdown tables
 on stdout and ``benchmarks/harness_<precision>.json``; ``--plot`` draws
-``benchmarks/figures/cost_vs_bed.png`` from the json files present.
+``benchmarks/figures/cost_vs_bed.png`` and ``--report`` prints the eval table (float64 and
+float32 side by side) from the json files present.
 """
 
 from __future__ import annotations
@@ -327,6 +328,46 @@ def section_shared(precision, out):
     out["shared"] = rows
 
 
+def report(paths) -> str:
+    """One markdown table of the ``eval`` rows of every json present: float64 and float32
+    side by side (each precision's numbers come from its own run; see their dates)."""
+    runs = {json.loads(p.read_text())["precision"]: json.loads(p.read_text()) for p in paths}
+    f64, f32 = runs.get("float64", {}), runs.get("float32", {})
+    key = lambda r: (r["scene"], r["model"])  # noqa: E731
+    single = {key(r): r for r in f32.get("eval", [])}
+    ms = lambda v: "-" if v is None else f"{v * 1e3:.3g} ms"  # noqa: E731
+    lines = [
+        f"float64 run {f64.get('eval_run', f64).get('date', '-')} (load {_load(f64)}); "
+        f"float32 run {f32.get('eval_run', f32).get('date', '-')} (load {_load(f32)})",
+        "",
+        "| scene | model | direct compile | direct eval f64 | f32 | f64/f32 | gluing eval (its) "
+        "| NumPy reference | reference / direct | max abs(U - U_ref) f64 / f32 |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in f64.get("eval", []):
+        q = single.get(key(r), {})
+        ratio = (f"{r['direct_eval_s'] / q['direct_eval_s']:.1f}"
+                 if "direct_eval_s" in q else "-")  # fmt: skip
+        gluing = (f"{ms(r['gluing_eval_s'])} ({r['gluing_iterations']})"
+                  if "gluing_eval_s" in r else "-")  # fmt: skip
+        ref = r.get("reference_eval_s")
+        speedup = "-" if ref is None else f"{ref / r['direct_eval_s']:.0f}x"
+        diffs = f"{r['max_diff']:.1e} / {q['max_diff']:.1e}" if "max_diff" in q else "-"
+        lines.append(
+            f"| {r['scene']} | {r['model']} | {r['direct_compile_s']:.1f} s | "
+            f"{ms(r['direct_eval_s'])} | {ms(q.get('direct_eval_s'))} | {ratio} | {gluing} | "
+            f"{ms(ref)} | {speedup} | "
+            f"{diffs} |"
+        )
+    return "\n".join(lines)
+
+
+def _load(run) -> str:
+    run = run.get("eval_run", run)
+    a, b = run.get("load_start"), run.get("load_end")
+    return "-" if a is None else f"{a[0]:.1f}-{b[0]:.1f}" if b else f"{a[0]:.1f}"
+
+
 def plot(paths, target):
     import matplotlib
 
@@ -341,28 +382,20 @@ def plot(paths, target):
             for r in data.get("eval", [])
             if r["scene"].startswith("random") or r["scene"] == "2d-11"
         ]
-        for model in ("F (RPY)", "FT + lub", "FTS + lub"):
+        colours = {"F (RPY)": "C0", "FT + lub": "C1", "FTS + lub": "C2"}
+        for model, colour in colours.items():
             sel = sorted((r for r in rows if r["model"] == model), key=lambda r: r["fixed"])
             if not sel:
                 continue
             fixed = [r["fixed"] for r in sel]
-            style = "--" if data["precision"] == "float32" else "-"
-            ax.plot(
-                fixed,
-                [r["direct_eval_s"] for r in sel],
-                style,
-                marker="o",
-                label=f"jaxsd direct, {model} ({data['precision']})",
-            )
+            f32 = data["precision"] == "float32"
+            ax.plot(fixed, [r["direct_eval_s"] for r in sel], "--" if f32 else "-",
+                    color=colour, marker="o", mfc="none" if f32 else colour,
+                    label=f"jaxsd, {model}, {data['precision']}")  # fmt: skip
             ref = [(r["fixed"], r["reference_eval_s"]) for r in sel if "reference_eval_s" in r]
-            if ref and data["precision"] == "float64":
-                ax.plot(
-                    *zip(*ref, strict=True),
-                    ":",
-                    marker="s",
-                    ms=3,
-                    label=f"NumPy reference (dense), {model}",
-                )
+            if ref and not f32:
+                ax.plot(*zip(*ref, strict=True), ":", color=colour, marker="s", ms=3,
+                        label=f"NumPy reference (dense), {model}")  # fmt: skip
     m = [11, 400]
     ax.plot(m, [1e-3 * (x / 100) ** 2 for x in m], "k-", lw=0.6, label="slope 2")
     ax.set(
@@ -391,7 +424,12 @@ def main(argv=None) -> int:
     parser.add_argument("--section", choices=(*SECTIONS, "all"), default="all")
     parser.add_argument("--precision", choices=("float64", "float32"), default="float64")
     parser.add_argument("--plot", action="store_true", help="only draw the figure")
+    parser.add_argument("--report", action="store_true",
+                        help="only print the eval table of the json files present")  # fmt: skip
     args = parser.parse_args(argv)
+    if args.report:
+        print(report(sorted(HERE.glob("harness_*.json"))))
+        return 0
     if args.plot:
         paths = sorted(HERE.glob("harness_*.json"))
         plot(paths, HERE / "figures" / "cost_vs_bed.png")
@@ -412,7 +450,9 @@ def main(argv=None) -> int:
         f"load {out['load_start']}, {out['date']}"
     )
     for name in SECTIONS if args.section == "all" else (args.section,):
+        started, load = time.strftime("%Y-%m-%d %H:%M"), os.getloadavg()
         SECTIONS[name](args.precision, out)
+        out[f"{name}_run"] = dict(date=started, load_start=load, load_end=os.getloadavg())
     out["load_end"] = os.getloadavg()
     print(f"load average at the end: {out['load_end']}")
     path.write_text(json.dumps(out, indent=1))

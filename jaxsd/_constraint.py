@@ -318,7 +318,10 @@ class GluingForces(AbstractConstraint):
 
     with ``optimiser`` inside ``jax.lax.while_loop``, stopping when the mean fixed-sphere
     speed sqrt(|dU|^2 + a^2 |dOmega|^2) is below ``tolerance`` times the speed scale U0
-    (:func:`speed_scale`; the ambient speed) or after ``max_iterations`` updates. The
+    (:func:`speed_scale`; the ambient speed) or after ``max_iterations`` updates. With a
+    contact model (``contact=`` of :func:`jaxsd.simulate`) the contact forces count as
+    external forces, so while spheres press together the speed scale, and with it the
+    absolute tolerance, grows with the repulsion (use a smaller ``tolerance`` there). The
     optimiser works on forces scaled by the single-sphere drag, F = 6 pi a U0 phi_F,
     T = 8 pi a^2 U0 phi_T, so that an isolated sphere gives Sigma = U0^2 |phi - phi*|^2.
     Start: ``guess`` (warm start, physical units) or the single-sphere drag values.

@@ -233,6 +233,14 @@ def _angle_and_slope(problem, d, T, rtol, atol, model, constraint, max_steps):
     return psi, slope, result
 
 
+def _default_psi_s(problem, model, constraint, psi_s):
+    """The given stagnation angle, else that of the problem's sphere (:func:`stagnation_angle`)."""
+    if psi_s is not None:
+        return psi_s
+    return stagnation_angle(problem.at(0.0), problem.centre, model=model,
+                            constraint=constraint)[0]  # fmt: skip
+
+
 @eqx.filter_jit
 def _label(problem, d, t1, rtol, atol, model, constraint, max_steps, psi_s):
     """Channel label (+1 A / -1 B) of the run stopped at the centre sphere's plane; if it
@@ -317,9 +325,7 @@ def dividing_offset(
     """
     model, constraint = _defaults(model, constraint)
     start = time.perf_counter()
-    if psi_s is None:
-        psi_s, _ = stagnation_angle(problem.at(0.0), problem.centre, model=model,
-                                    constraint=constraint)  # fmt: skip
+    psi_s = _default_psi_s(problem, model, constraint, psi_s)
     lo, hi = (float(v) for v in bracket)
     d = 0.5 * (lo + hi) if guess is None else float(guess)
     args = tuple(jnp.asarray(v, dtype=float) for v in (T, rtol, atol))
@@ -370,9 +376,7 @@ def dividing_offset_bisection(
     half-bracket is below ``tol`` (so the midpoint is within ``tol`` of d*)."""
     model, constraint = _defaults(model, constraint)
     start = time.perf_counter()
-    if psi_s is None:
-        psi_s, _ = stagnation_angle(problem.at(0.0), problem.centre, model=model,
-                                    constraint=constraint)  # fmt: skip
+    psi_s = _default_psi_s(problem, model, constraint, psi_s)
     psi_s = jnp.asarray(psi_s, dtype=float)
     lo, hi = (float(v) for v in bracket)
     args = tuple(jnp.asarray(v, dtype=float) for v in (t1, rtol, atol))

@@ -148,3 +148,18 @@ def test_clopper_pearson_interval():
     # gives [0.0866, 0.4910].
     low, high = clopper_pearson(5, 20)
     assert (round(low, 4), round(high, 4)) == (0.0866, 0.4910)
+
+
+def test_monte_carlo_figure_is_drawn(tmp_path):
+    pytest.importorskip("matplotlib")
+    from jaxsd._experiments.e5 import monte_carlo_figure
+
+    rng = np.random.default_rng(0)
+    n = 40
+    relaunched = np.arange(n) % 10 == 0
+    mc = dict(mc_r=rng.uniform(2, 3, n), mc_theta=np.deg2rad(rng.uniform(0, 30, n)),
+              mc_d=rng.uniform(-4, 4, n), mc_held=rng.random(n) < 0.9,
+              mc_relaunched=relaunched, mc_mechanism=np.where(relaunched, 2, 0))  # fmt: skip
+    path = tmp_path / "mc.png"
+    monte_carlo_figure(path, mc, [{"r": 2.0, "theta_c_deg": [20.4, 20.6]}])
+    assert path.stat().st_size > 10_000

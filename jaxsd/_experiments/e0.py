@@ -33,6 +33,7 @@ from .._scene import Scene
 from .._twobody import resistance_scalars
 from .._twobody._bispherical import maude, stimson_jeffery
 from .._velocities import velocities
+from . import pyplot
 
 #: Lubrication range beyond every separation of E0 (largest gap 8: s = 10).
 WIDE_RANGE = 12.0
@@ -168,12 +169,8 @@ def run(out: Path, quick: bool = False) -> Path:
 
 
 def _figure(path, gaps, headon_exact, u_wide, u_default, ux_exact, wz_exact, ut, wt) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:  # plotting is an optional extra
+    plt = pyplot()
+    if plt is None:  # plotting is an optional extra
         return
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     ax0.semilogx(gaps, headon_exact, "k-", label="exact (Stimson-Jeffery, Maude)")

@@ -32,6 +32,7 @@ from .._streamline import (
     fpf_2d11,
     stagnation_angle,
 )
+from . import pyplot
 
 A_VALUES = (4.25, 4.5, 5.0)
 FCW_VALUES = (0.5, 0.55, 0.6, 0.65, 0.7)
@@ -141,12 +142,8 @@ def _compare(a, b, model, rtol, newton=None):
 
 
 def _figure(path, cases) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:  # plotting is an optional extra
+    plt = pyplot()
+    if plt is None:  # plotting is an optional extra
         return
     fig, (ax0, ax1) = plt.subplots(1, 2, figsize=(10, 4), constrained_layout=True)
     ax0.plot([0.45, 0.75], [0.45, 0.75], "k-", lw=0.8, label="FPF = FCW")

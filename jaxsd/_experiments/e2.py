@@ -34,6 +34,7 @@ from .._models import StokesianDynamics
 from .._progress import chunked_vmap
 from .._stops import CrossPlane, Result
 from .._streamline import channel_3d13, stratified_mean, stratified_triangle
+from . import pyplot
 
 A = 10.0
 B_VALUES = (-2.0, 0.0, 2.0, 4.0)
@@ -121,12 +122,8 @@ def run(out: Path, quick: bool = False, *, model=None, n=None, b_values=B_VALUES
 
 
 def _figure(path, cases, bs, ys, zs, channel, b_values) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:  # plotting is an optional extra
+    plt = pyplot()
+    if plt is None:  # plotting is an optional extra
         return
     fig, axes = plt.subplots(1, 1 + len(b_values), figsize=(4 * (1 + len(b_values)), 4),
                              constrained_layout=True)  # fmt: skip

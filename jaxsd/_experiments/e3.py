@@ -60,6 +60,7 @@ from .._models import StokesianDynamics
 from .._progress import chunked_vmap
 from .._scene import Oscillation, Scene
 from .._stops import CrossPlane, Result
+from . import pyplot
 
 A_2D = 4.5
 B_2D = (0.0, 0.225, 0.45, 0.675, 0.9)
@@ -577,12 +578,8 @@ def _oscillation_bed_gap() -> float:
 
 # -- figures --------------------------------------------------------------------------------
 def _figures(out: Path, summary, table_2d, table_3d) -> None:
-    try:
-        import matplotlib
-
-        matplotlib.use("Agg")
-        import matplotlib.pyplot as plt
-    except ImportError:  # plotting is an optional extra
+    plt = pyplot()
+    if plt is None:  # plotting is an optional extra
         return
     beds = (("two_d_11", table_2d, "2d-11, a = 4.5"), ("three_d_13", table_3d, "3d-13, a = 10"))
     # T_w against d, one curve per b; and the collapse against d - d_peak.

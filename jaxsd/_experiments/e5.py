@@ -421,6 +421,7 @@ def run(out: Path, quick: bool = False, *, model=None, config=None) -> Path:
              coarse_mechanism=np.asarray(coarse.mechanism), coarse_r=rs, coarse_theta=ths,
              **mc_data)  # fmt: skip
     _figures(out, trap_results, medium_results, cfg)
+    monte_carlo_figure(out / "e5_monte_carlo.png", mc_data, theta_c)
     path = out / "summary.json"
     path.write_text(json.dumps(summary, indent=2))
     return path
@@ -511,4 +512,42 @@ def _figures(out, trap_results, medium_results, cfg) -> None:
     for ax in axes:
         ax.legend(handles=legend, fontsize=8)
     fig.savefig(out / "e5_relaunch_map.png", dpi=110)
+    plt.close(fig)
+
+
+def monte_carlo_figure(path, mc, theta_c) -> None:
+    """The Monte Carlo samples in (r, theta) and (theta, d): trap not held, held, relaunched
+    (by mechanism), with the critical tilt theta_c(r). ``mc``: the ``mc_*`` arrays of
+    e5.npz; ``theta_c``: the summary's ``theta_critical`` list."""
+    plt = pyplot()
+    if plt is None:
+        return
+    r, theta, d = (np.asarray(mc[k], float) for k in ("mc_r", "mc_theta", "mc_d"))
+    theta = np.rad2deg(theta)
+    held, relaunched = np.asarray(mc["mc_held"], bool), np.asarray(mc["mc_relaunched"], bool)
+    mechanism = np.asarray(mc["mc_mechanism"])
+    groups = [
+        (~held, dict(color="0.6", marker="x", s=10, label="trap does not hold")),
+        (held & ~relaunched, dict(color="0.8", marker=".", s=6, label="held, not relaunched")),
+        (relaunched & (mechanism == 1), dict(color="tab:red", marker="o", s=24, label="pushed")),
+        (relaunched & (mechanism == 2), dict(color="tab:blue", marker="o", s=24, label="led")),
+    ]
+    fig, axes = plt.subplots(1, 2, figsize=(11, 4.5), layout="constrained")
+    for mask, style in groups:
+        axes[0].scatter(r[mask], theta[mask], **style)
+        axes[1].scatter(theta[mask], d[mask], **style)
+    if theta_c:
+        rc = [e["r"] for e in theta_c]
+        tc = [0.5 * (e["theta_c_deg"][0] + e["theta_c_deg"][1]) for e in theta_c]
+        axes[0].plot(rc, tc, "k-", marker="s", ms=4, label="theta_c(r) (bisection)")
+    n, k = int(held.sum()), int(relaunched.sum())
+    axes[0].set(
+        xlabel="trap spacing r",
+        ylabel="tilt theta (degrees)",
+        title=f"Monte Carlo: {k} of {n} held traps relaunched ({len(r)} samples)",
+    )
+    axes[1].set(xlabel="tilt theta (degrees)", ylabel="passer offset d",
+                title="relaunched samples: offset against tilt")  # fmt: skip
+    axes[0].legend(fontsize=8, loc="upper left")
+    fig.savefig(path, dpi=110)
     plt.close(fig)
