@@ -17,6 +17,8 @@ Sections:
 * ``trajectory``: one trajectory per scene (2d-11: a = 4.5, b = -0.45, d = 0.3 to the plane
   x = a; two spheres: d = 0.1 to x = 2; 3d-13: a = 10, b = 0, (y, z) = (1, 1) to layer 2),
   compile time and run time after compilation, steps.
+* ``beds``: one FTS + lub trajectory through each random bed (50, 100, 400 fixed spheres),
+  from upstream of the bed to two radii past it; DirectElimination.
 * ``sweep``: 64 offsets as one ``simulate_batch`` call (two spheres, d in [0.01, 1];
   2d-11, d in [-2, 2]), compile and run.
 * ``shared``: the scenes of ``../shared/bench`` (N = 12, 16, 64, 256, all spheres mobile,
@@ -250,6 +252,54 @@ def section_trajectory(precision, out):
     out["trajectory"] = rows
 
 
+def section_beds(precision, out):
+    """One trajectory through each random bed (50, 100, 400 fixed spheres), FTS + lub."""
+    import jax
+    import numpy as np
+
+    import jaxsd
+    from jaxsd import CrossPlane, DirectElimination, Scene
+
+    sys.path.insert(0, str(HERE))
+    x64 = jax.config.jax_enable_x64
+    from bench_constraint import random_bed  # its import switches x64 on: restore it
+
+    jax.config.update("jax_enable_x64", x64)
+    print(f"\n## One trajectory through a random bed ({precision}, FTS + lub, rtol 1e-6)\n")
+    print("| bed | constraint | compile + first run | run | steps (rejected) | result | t_end |")
+    print("|---|---|---|---|---|---|---|")
+    rows = []
+    for m in (50, 100, 400):
+        fixed = np.asarray(random_bed(m).fixed)
+        side = float(fixed.max())
+        # Start upstream of the bed, level with its centre (slightly off any symmetry line),
+        # and stop two radii past its far face.
+        start = [[-2.0, 0.5 * side + 0.1, 0.5 * side - 0.1]]
+        scene = Scene(mobile=start, fixed=fixed)
+        stop = CrossPlane(side + 2.0, sphere=0)
+        # GluingForces is left out: on the 50-sphere bed its run (which slides at contact for
+        # most of t_end ~ 1300) had not finished after 9 min (2026-12-15); its per-evaluation
+        # cost against DirectElimination is in the eval section.
+        constraints = {"direct": DirectElimination()}
+        for c_name, constraint in constraints.items():
+
+            def run(s, constraint=constraint, stop=stop):
+                return jaxsd.simulate(s, t1=2000.0, stop=stop, constraint=constraint,
+                                      on_overlap="continue", dense=False)  # fmt: skip
+
+            first, best = best_time(lambda s: run(s).position, scene, repeat=2)
+            tr = run(scene)
+            row = dict(fixed=m, constraint=c_name, precision=precision, first_s=first,
+                       run_s=best, steps=int(tr.num_steps),
+                       rejected=int(tr.num_rejected_steps),
+                       result=jaxsd.Result.name(int(tr.result)), t_end=float(tr.t_end))  # fmt: skip
+            rows.append(row)
+            print(f"| random {m} | {c_name} | {first:.1f} s | {best:.2f} s | {row['steps']} "
+                  f"({row['rejected']}) | {row['result']} | {row['t_end']:.1f} |",
+                  flush=True)  # fmt: skip
+    out["beds"] = rows
+
+
 def section_sweep(precision, out):
     import jax
     import numpy as np
@@ -414,6 +464,7 @@ def plot(paths, target):
 SECTIONS = {
     "eval": section_eval,
     "trajectory": section_trajectory,
+    "beds": section_beds,
     "sweep": section_sweep,
     "shared": section_shared,
 }

@@ -26,7 +26,8 @@ All runs: FTS with lubrication, direct elimination, float64; planar scenes integ
 ``quick``: theta = 0, 10, 20 (r = 2) and r = 2.5, 3 (theta = 10), d grid step 0.4 on
 [-4, 4], bisection to 2e-2; medium d grid step 0.4; two 3-D passers; 48 Monte Carlo
 samples. Full (sized for ~40 min on a quiet 2-core machine): theta = 0, 5, 10, 15, 18,
-19, 20, 20.5 for r = 2; r = 2.25, 2.5, 2.75, 3 at theta = 10 and at theta = 20; bisection
+19, 20, 20.5 for r = 2; r = 2.25, 2.5, 2.75, 3 at theta = 10 and at theta = 20; d grid
+step 0.4 on [-4, 4] refined to 0.02 on [-0.5, 2] (medium: 0.05 on [0, 1.6]), bisection
 to 1e-3 (medium 1e-2), theta_c for r = 2, 2.5, 3, six 3-D passers, 2000 Monte Carlo
 samples. The relaunch probability comes with its binomial standard error and the exact
 (Clopper-Pearson) 95 % interval, which stays meaningful when no sample relaunches.
@@ -72,6 +73,17 @@ MEDIUM_A, MEDIUM_B, MEDIUM_R = 8.0, 0.0, 2.0
 TRIANGLE_R = (2.0, 2.5, 3.0)
 
 
+def _composite_grid(lo, hi, n, fine, step) -> np.ndarray:
+    """n points on [lo, hi] plus a grid of ``step`` on the ``fine`` window, sorted, without
+    near-duplicates. The full run's fine window covers every relaunch seen: a first full run
+    with only the coarse 0.4 step missed whole intervals there (r = 2.25, theta = 20 deg:
+    [0.436, 0.653]; found by ``experiments/e5_fine_scan.py``), and no relaunch occurred
+    outside 0.33 < d < 1.53 in the maps nor in 2000 Monte Carlo samples on [-4, 4]."""
+    points = np.concatenate([np.linspace(lo, hi, n),
+                             np.arange(fine[0], fine[1] + step / 2, step)])  # fmt: skip
+    return np.unique(np.round(points, 9))
+
+
 def _config(quick: bool) -> dict:
     if quick:
         return dict(
@@ -86,10 +98,10 @@ def _config(quick: bool) -> dict:
         thetas=(0.0, 5.0, 10.0, 15.0, 18.0, 19.0, 20.0, 20.5),
         rs=(2.0, 2.25, 2.5, 2.75, 3.0),
         extra=((2.25, 20.0), (2.5, 20.0), (2.75, 20.0), (3.0, 20.0)),
-        d_grid=np.linspace(-4.0, 4.0, 21),
+        d_grid=_composite_grid(-4.0, 4.0, 21, (-0.5, 2.0), 0.02),
         tol=1e-3,
         medium_thetas=(0.0, 10.0, 20.0),
-        medium_grid=np.linspace(-3.8, 3.8, 20),
+        medium_grid=_composite_grid(-3.8, 3.8, 20, (0.0, 1.6), 0.05),
         medium_tol=1e-2,
         mc_samples=2000,
         theta_c_rs=(2.0, 2.5, 3.0),
