@@ -86,23 +86,29 @@ def models():
     }
 
 
-def scenes_for_eval():
+def _random_bed(m: int):
+    """``bench_constraint.random_bed(m)`` in the current precision (that module's import
+    switches x64 on; it is restored here)."""
     import jax
 
     sys.path.insert(0, str(HERE))
     x64 = jax.config.jax_enable_x64
-    from bench_constraint import random_bed  # its import switches x64 on: restore it
+    from bench_constraint import random_bed
 
     jax.config.update("jax_enable_x64", x64)
+    return random_bed(m)
+
+
+def scenes_for_eval():
     from jaxsd import scenes
 
     return {
         "two spheres": scenes.single_sphere(d=0.5, x0=-2.5),
         "2d-11": scenes.two_d_11(4.5, -0.45, 0.3),
         "3d-13": scenes.three_d_13(10.0, 0.0, 1.0, 1.0),
-        "random 50": random_bed(50),
-        "random 100": random_bed(100),
-        "random 400": random_bed(400),
+        "random 50": _random_bed(50),
+        "random 100": _random_bed(100),
+        "random 400": _random_bed(400),
     }
 
 
@@ -254,23 +260,17 @@ def section_trajectory(precision, out):
 
 def section_beds(precision, out):
     """One trajectory through each random bed (50, 100, 400 fixed spheres), FTS + lub."""
-    import jax
     import numpy as np
 
     import jaxsd
     from jaxsd import CrossPlane, DirectElimination, Scene
 
-    sys.path.insert(0, str(HERE))
-    x64 = jax.config.jax_enable_x64
-    from bench_constraint import random_bed  # its import switches x64 on: restore it
-
-    jax.config.update("jax_enable_x64", x64)
     print(f"\n## One trajectory through a random bed ({precision}, FTS + lub, rtol 1e-6)\n")
     print("| bed | constraint | compile + first run | run | steps (rejected) | result | t_end |")
     print("|---|---|---|---|---|---|---|")
     rows = []
     for m in (50, 100, 400):
-        fixed = np.asarray(random_bed(m).fixed)
+        fixed = np.asarray(_random_bed(m).fixed)
         side = float(fixed.max())
         # Start upstream of the bed, level with its centre (slightly off any symmetry line),
         # and stop two radii past its far face.

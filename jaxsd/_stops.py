@@ -186,21 +186,22 @@ class EventBisection(optx.AbstractRootFinder):
     atol: float
     norm: Any = optx.max_norm
 
-    def _value(self, fn, t, args):
-        value, _ = fn(t, args)
-        return sum(jnp.asarray(v, float) for v in jax.tree_util.tree_leaves(value))
+    @staticmethod
+    def _summed(fn, t, args):
+        """(sum of every condition's value at t, aux)."""
+        value, aux = fn(t, args)
+        return sum(jnp.asarray(v, float) for v in jax.tree_util.tree_leaves(value)), aux
 
     def init(self, fn, y, args, options, f_struct, aux_struct, tags):
         lower = jnp.asarray(options["lower"], float)
         upper = jnp.asarray(options["upper"], float)
-        return (lower, upper, self._value(fn, lower, args) < 0)
+        return (lower, upper, self._summed(fn, lower, args)[0] < 0)
 
     def step(self, fn, y, args, options, state, tags):
         lower, upper, lower_negative = state
         middle = lower + 0.5 * (upper - lower)
-        value, aux = fn(middle, args)
-        negative = sum(jnp.asarray(v, float) for v in jax.tree_util.tree_leaves(value)) < 0
-        same_side = negative == lower_negative
+        value, aux = self._summed(fn, middle, args)
+        same_side = (value < 0) == lower_negative
         lower = jnp.where(same_side, middle, lower)
         upper = jnp.where(same_side, upper, middle)
         return upper, (lower, upper, lower_negative), aux
