@@ -101,9 +101,11 @@ def test_lubrication_pair_equals_reference(level):
 def test_reference_with_series_scalars():
     """The reference with its own scalars (the series evaluator of jaxsd._twobody) against
     JAX with the shipped table: they differ only by the table's interpolation error
-    (measured 1e-12 .. 5e-10 of the largest entry here; jaxsd/data/README.md)."""
+    (measured 2e-13 .. 1.9e-11 of the largest entry here; jaxsd/data/README.md)."""
     model = StokesianDynamics()
-    for gap_x, radius in ((2.213, (1.0, 1.2)), (2.00002, (1.0, 1.0)), (3.6, (1.0, 2.5))):
+    # The unequal pair at 4.4 sits where the evaluator sums its series (xi = 0.52); nearer,
+    # each new size ratio costs a near-contact fit (~15-30 s), as the 1.2 pair does here.
+    for gap_x, radius in ((2.213, (1.0, 1.2)), (2.00002, (1.0, 1.0)), (4.4, (1.0, 2.5))):
         x = np.array([[0.0, 0.0, 0.0], [gap_x, 0.0, 0.4 * (gap_x > 3)]])
         got = _resistance.resistance_matrix(x, np.array(radius), model=model)
         want = reference.resistance_matrix(x, np.array(radius), model=model)

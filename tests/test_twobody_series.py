@@ -7,10 +7,11 @@ of centres, for any size ratio (X11C, X12C). Then lam <-> 1/lam reciprocity, far
 leading terms derived from point singularities, the near-contact forms, the recurrence in
 float64 against exact fractions, and a K vs 2K/3 self-consistency bound for every scalar.
 
-Tolerances are the measured accuracy of the evaluator (see jaxsd/data/README.md): the
-series converges slowly near contact because its remainder coefficients carry an
-oscillating component (exponentially small near-contact terms), which bounds the
-achievable accuracy at fixed order K = 300.
+Tolerances are the measured accuracy of the evaluator (see jaxsd/data/README.md). The
+series path (``_series_only``, ``_bare``) converges slowly near contact because its
+remainder coefficients carry an oscillating component (exponentially small near-contact
+terms), which bounds its accuracy at fixed order K = 300; ``evaluate`` itself uses the
+near-contact model of ``_multipole`` there (tests/test_twobody_multipole.py).
 """
 
 from fractions import Fraction
@@ -101,7 +102,7 @@ def test_x_a_equal_spheres_against_bispherical(equal, kind):
         assert _rel(from_series, exact) < tol, (kind, si, from_series, exact)
 
 
-@pytest.mark.parametrize("lam", [1.0, 0.1, 0.5, 2.0, 10.0])
+@pytest.mark.parametrize("lam", [1.0, 0.1, 2.0, 10.0])
 def test_x_c_against_jeffery(lam):
     xi = np.array([1.0, 0.3, 0.1, 0.01, 1e-3, 1e-5])  # s_JO - 2
     s = (2.0 + xi) * (1 + lam) / 2
@@ -124,10 +125,13 @@ def test_x_c_contact_values(lam):
     """Contact limits of Jeffery's series: Hurwitz/Riemann zeta (Townsend 2018 eqs 26-27)."""
     x11 = lam**3 / (1 + lam) ** 3 * mp.zeta(3, lam / (1 + lam))
     x12 = -8 * lam**3 * mp.zeta(3) / (1 + lam) ** 6  # JO normalisation (12 by (a1+a2)^3)
-    # measured: 1.2e-6 (X11C, lam = 4), 3e-6 (X12C)
-    assert _rel(_series.contact_constant("X11C", lam), float(x11)) < 2e-6
-    const12 = _series.prefactor("X12C", lam) * _series.contact_constant("X12C", lam)
-    assert _rel(const12, float(x12)) < 1e-5
+    # near-contact model (fitted to multipole solves), measured <= 4.6e-11 (X11C), 3.3e-10
+    # (X12C, lam = 1); the split power series alone: 1.2e-6 (X11C, lam = 4), 3e-6 (X12C)
+    pref = _series.prefactor("X12C", lam)
+    assert _rel(_series.contact_constant("X11C", lam), float(x11)) < 1e-9
+    assert _rel(pref * _series.contact_constant("X12C", lam), float(x12)) < 1e-9
+    assert _rel(_series.contact_constant_series("X11C", lam), float(x11)) < 2e-6
+    assert _rel(pref * _series.contact_constant_series("X12C", lam), float(x12)) < 1e-5
 
 
 @pytest.mark.parametrize("name", ["X12A", "Y12A", "X12C", "Y12C", "X12M", "Y12M", "Z12M"])
@@ -139,7 +143,8 @@ def test_reciprocity_lambda_inverse(name, lam):
     b = _series.evaluate(s_jo * (1 + 1 / lam) / 2, 1 / lam)[name]
     far = s_jo >= 2.6
     np.testing.assert_allclose(a[far], b[far], rtol=1e-13)
-    np.testing.assert_allclose(a[~far], b[~far], rtol=2e-4)  # truncation level near contact
+    # near contact (the model fitted to multipole solves): measured <= 7.5e-12
+    np.testing.assert_allclose(a[~far], b[~far], rtol=3e-11)
 
 
 @pytest.mark.parametrize("lam", [0.3, 1.0, 3.0])

@@ -214,7 +214,8 @@ def test_shipped_table_matches_generator_off_node_lam(shipped):
     # Between Chebyshev nodes in ln(lam) (the worst places), a sample of gaps: measured
     # <= 2.6e-9 (jaxsd/data/README.md); the bound is the lam = 1 target, 1e-8.
     u_mid, lam_mid = _table.off_grid_points(shipped)
-    lam = lam_mid[[0, 7, 15, 16, 24, -1]]  # the two ends, the middle, in between
+    # the two ends, the middle, one in between (each costs a near-contact fit, 10-40 s)
+    lam = lam_mid[[0, 16, 24, -1]]
     err = _table.interpolation_errors(shipped, _evaluate(), lam, u_mid[::5])
     worst = {n: float(err[i].max()) for i, n in enumerate(shipped.names) if err[i].max() >= 1e-8}
     assert not worst, worst

@@ -7,7 +7,8 @@ Each scalar is ``prefactor(lam) * S(s_JO)``, with S the bare JO84 series (see
 
 (Jeffrey & Onishi 1984, "JO84", eqs. 3.17, 4.15-4.16, 5.5, 7.9-7.10; Jeffrey 1992,
 "J92", eqs. 19-81), where the g's are rational functions of lam = a2/a1 given below and
-the O(1) constant A is obtained from the converged series (``_series.contact_constant``).
+the O(1) constant A is the xi^0 coefficient of the near-contact model fitted to converged
+multipole solves (``_series.contact_constant``, ``_multipole.near_model``).
 The g's are those of JO84/J92 as corrected by Townsend (arXiv 1802.08226, eqs. 10-46).
 
 Typos and scalings (comments): JO84's X^A, Y^A, X^C expressions and the constants
@@ -62,11 +63,15 @@ def _g(lam):
                  (5 + 272 * l - 831 * l**2 + 1322 * l**3 - 415 * l**4) / (350 * d3)),
         "XM12": (6 * l**3 / (5 * d3), 3 * (-4 * l**2 + 17 * l**3 - 4 * l**4) / (25 * d3),
                  (-65 * l + 832 * l**2 - 1041 * l**3 + 832 * l**4 - 65 * l**5) / (350 * d3)),
-        # Y^M (J92 64b)
+        # Y^M (J92 64b). Y12M's g3: the printed -728 lam (and -728 lam^3) is -748: fitted to
+        # the converged multipole solves at lam = 1, 0.5, 0.25 (g3 * 2500 (1+lam)^3 / (3 lam)
+        # = 848.0, 242.81, 142.04, against 848, 242.81, 142.04 with -748 and 888, 255.3,
+        # 147.4 printed); with the printed value the near-contact remainder carries a
+        # 0.006 xi ln(1/xi) term (tests/test_twobody_multipole.py checks g3 of every scalar).
         "YM11": (0.0, 6 * (l - l**2 + 4 * l**3) / (25 * d3),
                  (24 - 201 * l + 882 * l**2 - 1182 * l**3 + 591 * l**4) / (625 * d3)),
         "YM12": (0.0, 3 * (7 * l**2 - 10 * l**3 + 7 * l**4) / (50 * d3),
-                 3 * l * (221 - 728 * l + 1902 * l**2 - 728 * l**3 + 221 * l**4) / (2500 * d3)),
+                 3 * l * (221 - 748 * l + 1902 * l**2 - 748 * l**3 + 221 * l**4) / (2500 * d3)),
         # Z^M (J92 79b)
         "ZM": (0.0, 0.0, -3 * (l**2 + l**4) / (10 * d3)),
     }  # fmt: skip

@@ -30,7 +30,16 @@ of the near-contact expansion), subtract those too, and sum what is left (it dec
 faster) before adding every subtracted function back in closed form. The result is one
 formula for all tau < 1 with no switch in the physics; for tau < 0.5 (s_JO > 2.83) the
 plain series is summed instead, where both agree to rounding (tested for continuity).
-Measured accuracy: see tests/test_twobody_series.py and jaxsd/data/README.md.
+Its remainder coefficients still carry an oscillating part ~ j^-3.5 (exponentially small
+near-contact terms), so at K = 300 this summation is good to ~1e-12 for xi >= 0.2 but only
+1e-7 ... 1e-5 near contact.
+
+Near contact, xi < 0.2, ``evaluate`` therefore uses the near-contact model of
+``_multipole``: the lubrication expansion (published singular terms plus powers of xi and
+xi^n ln xi) fitted to direct solves of the multipole linear system at 0.008 <= xi <= 0.3,
+where those converge geometrically; the two are blended on NEAR_GAPS.
+Measured accuracy: see tests/test_twobody_series.py, tests/test_twobody_multipole.py and
+jaxsd/data/README.md.
 
 Exact overrides: X11C, X12C (every lam; Jeffery 1915) and X11A, X12A (lam = 1; Stimson &
 Jeffery 1926, Maude 1961) come from the bispherical solutions in ``_bispherical``.
@@ -194,6 +203,49 @@ def _bare(name, s_jo, lam, order=None, tail_terms=TAIL_TERMS, plain_tau=PLAIN_SE
     return out * t**parity
 
 
+# Near contact, xi = s_JO - 2 < NEAR_GAPS[1], ``evaluate`` leaves the series for the
+# near-contact model of ``_multipole`` (lubrication expansion fitted to direct solves of
+# the multipole system) below xi = m2 = MODEL_TOP * size_factor(lam) and for direct solves
+# between m2 and NEAR_GAPS. Every change-over is a blend in ln xi with the C2 weight
+# 10 t^3 - 15 t^4 + 6 t^5: series on NEAR_GAPS, model on [3/4 m2, m2]. For lam = 1,
+# m2 = 0.2 and the direct solves enter only inside NEAR_GAPS. All three agree to <= 1e-10
+# where they are blended (tests/test_twobody_multipole.py).
+NEAR_GAPS = (0.15, 0.2)
+
+
+def _smooth_step(x):
+    x = np.clip(x, 0.0, 1.0)
+    return x * x * x * (10.0 - 15.0 * x + 6.0 * x * x)
+
+
+def _ramp(xi, lo, hi):
+    """0 below lo, 1 above hi, C2 in ln xi in between."""
+    return _smooth_step(np.log(xi / lo) / math.log(hi / lo))
+
+
+def _bare_best(name, s_jo, lam):
+    """S of scalar ``name``: series, direct solves and near-contact model (see NEAR_GAPS)."""
+    from . import _multipole
+
+    xi = s_jo - 2.0
+    m2 = _multipole.MODEL_TOP * _multipole.size_factor(lam)
+    w_series = _ramp(xi, *NEAR_GAPS)
+    w_model = 1.0 - _ramp(xi, 0.75 * m2, m2)
+    out = np.zeros_like(s_jo)
+    use = w_series > 0.0
+    if np.any(use):
+        out[use] = w_series[use] * _bare(name, s_jo[use], lam)
+    use = (w_series < 1.0) & (w_model > 0.0)
+    if np.any(use):
+        model = _multipole.near_contact(name, xi[use], lam)
+        out[use] += (1.0 - w_series[use]) * w_model[use] * model
+    use = (w_series < 1.0) & (w_model < 1.0)
+    for i in np.flatnonzero(use):
+        solved = _multipole.solved_bare(float(s_jo[i]), float(lam))[name]
+        out[i] += (1.0 - w_series[i]) * (1.0 - w_model[i]) * solved
+    return out
+
+
 def _s_jo(s, lam):
     s = np.asarray(s, dtype=np.float64)
     return 2.0 * s / (1.0 + lam)
@@ -201,6 +253,8 @@ def _s_jo(s, lam):
 
 def evaluate(s, lam: float = 1.0) -> dict[str, np.ndarray]:
     """The 22 two-sphere resistance scalars (JO normalisation), float64, to ~1e-10.
+
+    Accuracy by size ratio and gap: jaxsd/data/README.md.
 
     Arguments:
         s: centre distance / radius of sphere 1 (SPEC convention); array-like, any shape,
@@ -210,8 +264,10 @@ def evaluate(s, lam: float = 1.0) -> dict[str, np.ndarray]:
     Returns:
         dict keyed by ``jaxsd._constants.SCALAR_NAMES`` of float64 arrays shaped like s.
 
-    Method: module docstring (series of JO84 / J92 with singular subtraction and a fitted
-    tail). Source: Jeffrey & Onishi (1984), Jeffrey (1992), Townsend (2018).
+    Method: for xi = s_JO - 2 >= 0.2 the series of JO84 / J92 with singular subtraction and
+    a fitted tail (module docstring); below, direct solves of the same multipole system
+    (``_multipole``) and, nearer contact, the lubrication expansion fitted to them, blended
+    (see NEAR_GAPS). Sources: Jeffrey & Onishi (1984), Jeffrey (1992), Townsend (2018).
     """
     from .._constants import SCALAR_NAMES
 
@@ -223,7 +279,7 @@ def evaluate(s, lam: float = 1.0) -> dict[str, np.ndarray]:
         raise ValueError("s must be finite and > 1 + lam (centre distance / radius a1)")
     flat = _s_jo(s, lam).reshape(-1)
     out = {
-        name: (prefactor(name, lam) * _bare(name, flat, lam)).reshape(s.shape)
+        name: (prefactor(name, lam) * _bare_best(name, flat, lam)).reshape(s.shape)
         for name in SCALAR_NAMES
     }
     # Where an exact bispherical solution exists it replaces the series, which converges
@@ -240,8 +296,19 @@ def evaluate(s, lam: float = 1.0) -> dict[str, np.ndarray]:
 def contact_constant(name: str, lam: float) -> float:
     """O(1) constant A of the bare series S = g1/xi + g2 ln(1/xi) + A + g3 xi ln(1/xi) + ...
 
-    From the split of ``_split``: A = sum_j c_j + (3/4) h1 - parity g1 / 2 (the 1/w and
-    1/xi poles differ by 3/4 at contact; S = t B with t = 1 - xi/2 + ...).
+    The xi^0 coefficient of the near-contact model of ``_multipole`` (fitted to converged
+    multipole solves).
+    """
+    from . import _multipole
+
+    return float(_multipole.near_model(float(lam))[name][0][0])
+
+
+def contact_constant_series(name: str, lam: float) -> float:
+    """A from the split power series alone (accurate to its K = 300 truncation, ~1e-6).
+
+    A = sum_j c_j + (3/4) h1 - parity g1 / 2 (the 1/w and 1/xi poles differ by 3/4 at
+    contact; S = t B with t = 1 - xi/2 + ...).
     """
     c, (h1, _, _), _ = _split(name, float(lam))
     g1 = singular_coefficients(name, lam)[0]

@@ -93,20 +93,29 @@ def _binomial_table(size, dtype):
     return table
 
 
-def _coefficients(family, n_max, dtype):
-    """Coefficient tables c[name][n, s] of the recurrence terms, binomials included."""
+def _coefficients(family, n_max, dtype, binomial=True, s_max=None):
+    """Coefficient tables c[name][n, s] of the recurrence terms, binomials included.
+
+    With ``binomial=False`` the factor C(n+s, n+m) is left out (it overflows float64 for
+    n + s > 1029; ``_multipole`` multiplies it in with the powers of a/r, in logs), and
+    the table may be rectangular, s <= s_max.
+    """
     conv, adt = _numbers(dtype)
     idx = np.arange(n_max + 1)
     if adt is object:
         n = np.array([[Fraction(int(i)) for _ in idx] for i in idx], dtype=object)
         s = n.T.copy()
     else:
-        n = np.asarray(idx[:, None] * np.ones_like(idx)[None, :], dtype=adt)
-        s = n.T.copy()
+        cols = np.arange((n_max if s_max is None else s_max) + 1)
+        n = np.asarray(idx[:, None] * np.ones_like(cols)[None, :], dtype=adt)
+        s = np.asarray(np.ones_like(idx)[:, None] * cols[None, :], dtype=adt)
     one = conv(1)
     m = {"X": 0, "C": 0, "Y": 1, "Z": 2}[family]
-    binom = _binomial_table(2 * n_max + 3, dtype)
-    b = binom[idx[:, None] + idx[None, :], (idx[:, None] + m) * np.ones_like(idx)[None, :]]
+    if binomial:
+        binom = _binomial_table(2 * n_max + 3, dtype)
+        b = binom[idx[:, None] + idx[None, :], (idx[:, None] + m) * np.ones_like(idx)[None, :]]
+    else:
+        b = np.full(n.shape, one, dtype=adt)
     # Entries with n < m or s < max(m, 1) are never used: guard the divisions.
     safe_n = np.where(n == 0, one, n)
     safe_s = np.where(s == 0, one, s)
