@@ -169,3 +169,16 @@ def test_blends_unequal_spheres():
             scale = max(abs(solved[name]), 1e-2)
             # measured <= 7.4e-14 (model side), 2.4e-15 (series side)
             assert abs(out[name][i] - solved[name]) < 1e-9 * scale, (name, x)
+
+
+def test_accuracy_command_prints_the_readme_rows(capsys):
+    """`python -m jaxsd._twobody._multipole 1` (the data/README table) at lam = 1."""
+    _multipole.main(["1"])
+    line = capsys.readouterr().out.strip()
+    assert line.startswith("lam 1: fit_residual")
+    values = dict(item.rsplit(" ", 1) for item in line.split(": ", 1)[1].split(", "))
+    assert set(values) == {"fit_residual", "X11C_path", "X12C_path", "gap_below_window",
+                           "model_vs_solve"}  # fmt: skip
+    assert float(values["gap_below_window"]) == pytest.approx(0.004, rel=1e-2)
+    for key in ("fit_residual", "X11C_path", "X12C_path", "model_vs_solve"):
+        assert float(values[key]) < 1e-8, (key, values[key])
