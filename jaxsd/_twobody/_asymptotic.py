@@ -94,6 +94,13 @@ def singular_coefficients(name: str, lam: float) -> tuple[float, float, float]:
     return tuple(float(v) for v in _g(float(lam))[_G_KEY[name]])
 
 
+def singular_terms(name: str, xi, lam: float) -> np.ndarray:
+    """g1 / xi + g2 ln(1/xi) + g3 xi ln(1/xi) of the bare series S of scalar ``name``."""
+    g1, g2, g3 = singular_coefficients(name, lam)
+    log = -np.log(xi)
+    return g1 / xi + g2 * log + g3 * xi * log
+
+
 def near_contact(s, lam: float = 1.0) -> dict[str, np.ndarray]:
     """Near-contact forms of all 22 scalars (JO84 / J92 as corrected by Townsend 2018).
 
@@ -115,11 +122,8 @@ def near_contact(s, lam: float = 1.0) -> dict[str, np.ndarray]:
     s = np.asarray(s, dtype=np.float64)
     lam = float(lam)
     xi = 2.0 * (s - 1.0 - lam) / (1.0 + lam)
-    big_l = -np.log(xi)
-    out = {}
-    for name in _G_KEY:
-        g1, g2, g3 = singular_coefficients(name, lam)
-        const = _series.contact_constant(name, lam)
-        pref = _series.prefactor(name, lam)
-        out[name] = pref * (g1 / xi + g2 * big_l + const + g3 * xi * big_l)
-    return out
+    return {
+        name: _series.prefactor(name, lam)
+        * (singular_terms(name, xi, lam) + _series.contact_constant(name, lam))
+        for name in _G_KEY
+    }

@@ -42,6 +42,7 @@ import math
 import numpy as np
 
 from . import generate
+from ._asymptotic import singular_terms
 
 # Arrays of each recurrence family, and the terms that build each array (generate._TERMS).
 _ARRAYS = {"X": ("P", "V"), "C": ("Q",), "Y": ("P", "V", "Q"), "Z": ("P", "V", "Q")}
@@ -137,20 +138,21 @@ def _own(family, n_max):
 
 
 def _with_own_inverse(family, matrix, side):
-    """own^-1 @ matrix (side "left") or matrix @ own^-1 ("right"); own^-1 = I + E, E the
-    V <- P identity block, so this adds the P rows (columns) to the V rows (the P columns)."""
+    """own^-1 @ matrix (side "left") or matrix @ own^-1 ("right"). own^-1 = I + E with E
+    the V <- P identity block: on the left the P rows are added to the V rows, on the right
+    the V columns to the P columns."""
     arrays = _ARRAYS[family]
     if "V" not in arrays:
         return matrix
     iv, ip = arrays.index("V"), arrays.index("P")
-    out = np.moveaxis(matrix.copy(), 0 if side == "left" else 1, 0)
-    view = np.moveaxis(matrix, 0 if side == "left" else 1, 0)
-    size = view.shape[0] // len(arrays)
+    out = matrix.copy()
     if side == "left":
-        out[iv * size : (iv + 1) * size] += view[ip * size : (ip + 1) * size]
+        size = matrix.shape[0] // len(arrays)
+        out[iv * size : (iv + 1) * size] += matrix[ip * size : (ip + 1) * size]
     else:
-        out[ip * size : (ip + 1) * size] += view[iv * size : (iv + 1) * size]
-    return np.moveaxis(out, 0, 0 if side == "left" else 1)
+        size = matrix.shape[1] // len(arrays)
+        out[:, ip * size : (ip + 1) * size] += matrix[:, iv * size : (iv + 1) * size]
+    return out
 
 
 def _driving(family, init, n0, n_max):
@@ -288,20 +290,6 @@ def fit_gaps(lam: float = 1.0):
     return np.exp(lo + (hi - lo) * 0.5 * (1.0 - np.cos(np.pi * (k + 0.5) / FIT_POINTS)))
 
 
-def _singular(name, xi, lam):
-    from ._asymptotic import singular_coefficients
-
-    g1, g2, g3 = singular_coefficients(name, lam)
-    log = -np.log(xi)
-    return g1 / xi + g2 * log + g3 * xi * log
-
-
-@functools.lru_cache(maxsize=64)
-def _solved(lam):
-    gaps = fit_gaps(lam)
-    return gaps, [scalars(2.0 + x, lam) for x in gaps]
-
-
 @functools.lru_cache(maxsize=8192)
 def solved_bare(s_jo: float, lam: float) -> dict[str, float]:
     """Bare series S (scalar over prefactor) of all 22 from a direct solve (cached)."""
@@ -318,15 +306,16 @@ def near_model(lam: float, free_g3: bool = False) -> dict[str, tuple[np.ndarray,
     is then the coefficient after the FIT_POWERS ones); a check of the published g3.
     """
     from .._constants import SCALAR_NAMES
-    from ._series import prefactor
 
-    xi, solved = _solved(float(lam))
+    lam = float(lam)
+    xi = fit_gaps(lam)
+    solved = [solved_bare(2.0 + float(x), lam) for x in xi]
     basis = _basis(xi, free_g3)
     scale = np.abs(basis).max(axis=0)
     out = {}
     for name in SCALAR_NAMES:
-        bare = np.array([row[name] for row in solved]) / prefactor(name, lam)
-        target = bare - _singular(name, xi, lam)
+        bare = np.array([row[name] for row in solved])
+        target = bare - singular_terms(name, xi, lam)
         weight = 1.0 / np.maximum(np.abs(bare), 1e-2 * np.abs(bare).max())
         coef = np.linalg.lstsq(basis / scale * weight[:, None], target * weight, rcond=None)[0]
         coef = coef / scale
@@ -339,7 +328,7 @@ def near_contact(name: str, xi, lam: float) -> np.ndarray:
     """Bare series S of scalar ``name`` (no prefactor) from the near-contact model."""
     coef, _ = near_model(float(lam))[name]
     xi = np.asarray(xi, dtype=np.float64)
-    return _basis(xi) @ coef + _singular(name, xi, float(lam))
+    return _basis(xi) @ coef + singular_terms(name, xi, float(lam))
 
 
 def accuracy_report(lam: float) -> dict[str, float]:
