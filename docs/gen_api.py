@@ -36,7 +36,7 @@ GROUPS = [
     (
         "Scenes",
         "What is simulated: mobile and fixed spheres, the ambient flow, prescribed motion of "
-        "bed spheres, and the reference geometries of SPEC section 6 (`jaxsd.scenes`).",
+        "bed spheres, and the reference geometries of Lee & Koplik's study (`jaxsd.scenes`).",
         ["Scene", "Oscillation", "module:scenes"],
     ),
     (
@@ -81,8 +81,9 @@ GROUPS = [
     ),
     (
         "Scale-out",
-        "Sweeps in chunks with progress, and sharded over devices (docs/scale-out.md).",
-        ["chunked_vmap", "sharded_vmap"],
+        "Sweeps in chunks with progress, sharded over devices (docs/scale-out.md), and "
+        "fast first calls (the persistent compilation cache).",
+        ["chunked_vmap", "sharded_vmap", "setup_compilation", "default_cache_dir"],
     ),
     (
         "Files and command line",
@@ -333,8 +334,7 @@ def render() -> str:
         "`tests/test_docs.py` checks that this file is up to date). Public names are those",
         "re-exported by `jaxsd/__init__.py`, plus the functions of `jaxsd.scenes` and",
         "`jaxsd.plot`. Conventions (units, orderings, normalisations) are in",
-        "`docs/physics.md` and `docs/ARCHITECTURE.md`; the specification of the public API is",
-        "SPEC section 5.",
+        "`docs/physics.md` and `docs/ARCHITECTURE.md`; these public names are kept stable.",
         "",
         "x64 is never switched on by `import jaxsd`: call",
         '`jax.config.update("jax_enable_x64", True)` first for float64.',

@@ -11,6 +11,8 @@ float64 (tests, experiments and the command line do).
 from . import plot as plot
 from . import scenes as scenes
 from ._analysis import waiting_time as waiting_time
+from ._compile import default_cache_dir as default_cache_dir
+from ._compile import setup_compilation as setup_compilation
 from ._constraint import DirectElimination as DirectElimination
 from ._constraint import GluingForces as GluingForces
 from ._contact import Repulsion as Repulsion

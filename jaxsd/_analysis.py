@@ -10,10 +10,11 @@ from __future__ import annotations
 
 import warnings
 
-import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
+
+from ._compile import jit
 
 __all__ = ["waiting_time"]
 
@@ -126,12 +127,12 @@ def waiting_time(
     return total
 
 
-@eqx.filter_jit
+@jit
 def _batched_waiting_time(trajectory, x_lo, x_hi, **options):
     return jax.vmap(lambda tr: _waiting_time(tr, x_lo, x_hi, **options))(trajectory)
 
 
-@eqx.filter_jit
+@jit
 def _waiting_time(trajectory, x_lo, x_hi, *, sphere, axis, subdivisions, max_crossings,
                   ended_inside):  # fmt: skip
     x = _coordinate(trajectory.solution, sphere, axis)

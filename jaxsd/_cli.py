@@ -61,9 +61,13 @@ examples:
 
 The scene file (TOML) has tables [scene] (mobile, fixed, radius, flow), [model],
 [constraint], [solver] (t1 required) and [stop]; docs/cli.md has the full format.
+The output folder is checked before compiling: an earlier run's outputs there are
+refused unless --overwrite is given (which replaces them and removes the stale ones), and
+every file is written under a temporary name and then renamed into place.
 Exit status: 0 when the run reached t1 or a stop condition, 1 when it ended otherwise
 (overlap, non-finite velocity, max_steps; the outputs are still written), 2 for a bad
-scene file or bad arguments (then nothing is written).
+scene file, bad arguments or an output folder that cannot be written (then nothing is
+written), 130 when interrupted (Ctrl-C; nothing is written).
 """
 
 
@@ -93,22 +97,38 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--out", type=Path, default=Path("results"), help="output folder (default: results/)"
     )
-    run.add_argument(
+    _add_cache_options(run)
+    _add_simulate_parser(sub)
+    cache = sub.add_parser(
+        "cache",
+        help="show (or --clear) the persistent compilation cache",
+        description="Show where the persistent XLA compilation cache lives and how large it\n"
+        "is ($JAXSD_CACHE_DIR, else ~/.cache/jaxsd/xla; --cache-dir DIR for another).",
+        formatter_class=argparse.RawDescriptionHelpFormatter,
+    )
+    cache.add_argument("--clear", action="store_true", help="delete every cached compilation")
+    cache.add_argument("--cache-dir", type=Path, default=None, metavar="DIR")
+    return parser
+
+
+def _add_cache_options(parser) -> None:
+    parser.add_argument(
         "--cache-dir", type=Path, default=None, metavar="DIR",
         help="persistent XLA compilation cache (default: $JAXSD_CACHE_DIR, else "
         "~/.cache/jaxsd/xla); a second run skips most compilation",
     )  # fmt: skip
-    run.add_argument(
+    parser.add_argument(
         "--no-cache", action="store_true", help="do not read or write the compilation cache"
     )
-    _add_simulate_parser(sub)
-    return parser
 
 
 def main(argv: list[str] | None = None) -> int:
     args = _parser().parse_args(argv)
     if args.command == "simulate":
-        return _simulate_command(args)
+        with _compilation_cache(None if args.no_cache else _cache_dir(args.cache_dir)):
+            return _simulate_command(args)
+    if args.command == "cache":
+        return _cache_command(args)
     if args.command == "list":
         for name, (_, description) in EXPERIMENTS.items():
             print(f"{name}  {description}")
@@ -128,46 +148,56 @@ def main(argv: list[str] | None = None) -> int:
     return 0
 
 
+def _cache_command(args) -> int:
+    """``jaxsd cache [--clear]``: the cache folder, its entries and size; --clear empties it."""
+    import shutil
+
+    path = _cache_dir(args.cache_dir)
+    files = [f for f in path.rglob("*") if f.is_file()] if path.is_dir() else []
+    size = sum(f.stat().st_size for f in files)
+    if args.clear:
+        if path.is_dir():
+            shutil.rmtree(path)
+        print(f"jaxsd cache: removed {len(files)} entries ({size / 1e6:.1f} MB) from {path}")
+        return 0
+    print(f"jaxsd cache: {path}: {len(files)} entries, {size / 1e6:.1f} MB "
+          "(jaxsd cache --clear empties it)")  # fmt: skip
+    return 0
+
+
 def _cache_dir(given: Path | None) -> Path:
     """``--cache-dir``, else ``$JAXSD_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxsd/xla``
     (``~/.cache/jaxsd/xla``)."""
-    import os
+    from ._compile import default_cache_dir
 
-    if given is not None:
-        return given
-    if os.environ.get("JAXSD_CACHE_DIR"):
-        return Path(os.environ["JAXSD_CACHE_DIR"])
-    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
-    return Path(base) / "jaxsd" / "xla"
+    return default_cache_dir() if given is None else given
 
 
 @contextlib.contextmanager
 def _compilation_cache(path: Path | None):
-    """JAX's persistent compilation cache in ``path`` for the duration of one experiment
-    (``None``: leave it off). An experiment compiles a handful of large functions (E1 quick:
-    about a minute of XLA compilation on 2 cores, against seconds of solving); with the
-    cache a second run loads them instead. The previous setting is restored afterwards, so
-    an in-process caller (tests) is left as it was."""
-    if path is None:
-        yield
-        return
+    """:func:`jaxsd.setup_compilation` for one command (``None``: the cache off): an
+    experiment or a scene file compiles a handful of large functions (seconds each, against
+    a fraction of a second of solving); with the cache a second run loads them instead.
+    The previous cache setting is restored afterwards, so an in-process caller (tests) is
+    left as it was."""
     import jax
-    from jax.experimental.compilation_cache import compilation_cache
+
+    from ._compile import setup_compilation
 
     previous = jax.config.jax_compilation_cache_dir
     try:
-        path.mkdir(parents=True, exist_ok=True)
+        used = setup_compilation(path, cache=path is not None)
     except OSError as error:
         print(f"jaxsd: compilation cache off ({error})", file=sys.stderr)
-        yield
-        return
-    jax.config.update("jax_compilation_cache_dir", str(path))
-    compilation_cache.reset_cache()  # the cache is set up once per process: redo it here
+        used = None
     try:
         yield
     finally:
-        jax.config.update("jax_compilation_cache_dir", previous)
-        compilation_cache.reset_cache()
+        if used is not None:
+            from jax.experimental.compilation_cache import compilation_cache
+
+            jax.config.update("jax_compilation_cache_dir", previous)
+            compilation_cache.reset_cache()
 
 
 # -- jaxsd simulate SCENE.toml -------------------------------------------------------------
@@ -194,6 +224,11 @@ def _add_simulate_parser(sub) -> None:
         "--animate", action="store_true", help="also write trajectory.gif (or .mp4 via ffmpeg)"
     )
     simulate.add_argument("--no-plot", action="store_true", help="do not draw trajectory.png")
+    simulate.add_argument(
+        "--overwrite", action="store_true",
+        help="replace the outputs of an earlier run in OUT/STEM (and remove its stale ones)",
+    )  # fmt: skip
+    _add_cache_options(simulate)
 
 
 def _fail(message: str) -> int:
@@ -235,22 +270,43 @@ def _simulate_command(args) -> int:
             return _fail(f"{error} (or pass --no-plot)")
     stem = args.scene_file.stem
     folder = args.out / stem
-    if folder.exists() and not folder.is_dir():
-        return _fail(f"output folder {folder} exists and is not a folder")
+    # The output folder is checked (and made) before anything is compiled, so that an
+    # impossible --out or an earlier run's outputs cost nothing (docs/cli.md, "Outputs").
+    stale = _earlier_outputs(folder)
+    if stale and not args.overwrite:
+        return _fail(f"output folder {folder} holds the outputs of an earlier run "
+                     f"({', '.join(stale)}); pass --overwrite to replace them, or choose "
+                     "another --out")  # fmt: skip
+    try:
+        created = _prepare_folder(folder)
+    except OSError as error:
+        return _fail(str(error))
     import time
 
     start = time.perf_counter()
     try:
         trajectory = spec.simulate(**options)
+        jax.block_until_ready(trajectory.position)
     except (ValueError, TypeError) as error:  # a combination the library refuses
+        _remove_folders(created)
         return _fail(f"{args.scene_file}: {str(error).splitlines()[0]}")
-    jax.block_until_ready(trajectory.position)
+    except KeyboardInterrupt:
+        _remove_folders(created)
+        print("jaxsd simulate: interrupted; nothing written", file=sys.stderr)
+        return 130
     wall = time.perf_counter() - start
     try:
-        folder.mkdir(parents=True, exist_ok=True)
+        summary, removed = _write_outputs(args, spec, trajectory, folder, wall)
     except OSError as error:
-        return _fail(f"cannot create output folder {folder}: {error}")
-    summary = _write_outputs(args, spec, trajectory, folder, wall)
+        _remove_folders(created)
+        return _fail(f"cannot write the outputs to {folder} (nothing written): {error}")
+    except KeyboardInterrupt:
+        _remove_folders(created)
+        print("jaxsd simulate: interrupted; nothing written", file=sys.stderr)
+        return 130
+    if stale:
+        gone = f"; removed stale {', '.join(removed)}" if removed else ""
+        print(f"{stem}: replaced the outputs of an earlier run in {folder}{gone}")
     ok = summary["result"] in ("successful", "event")
     stopped = f" ({summary['event']})" if summary["event"] else ""
     print(f"{stem}: {summary['result']}{stopped} at t = {summary['t_end']:.6g}, "
@@ -263,7 +319,76 @@ def _simulate_command(args) -> int:
     return 0 if ok else 1
 
 
-def _write_outputs(args, spec, trajectory, folder: Path, wall: float) -> dict:
+#: Every file ``jaxsd simulate`` writes into its output folder.
+OUTPUT_FILES = ("trajectory.npz", "trajectory.png", "trajectory.gif", "trajectory.mp4",
+                "summary.json", "scene.toml")  # fmt: skip
+
+
+def _earlier_outputs(folder: Path) -> list[str]:
+    """Names of :data:`OUTPUT_FILES` already in ``folder``."""
+    if not folder.is_dir():
+        return []
+    return [name for name in OUTPUT_FILES if (folder / name).exists()]
+
+
+def _prepare_folder(folder: Path) -> list[Path]:
+    """Make ``folder`` (and its parents) and check that a file can be written there, before
+    the run. Returns the folders made (removed again if the run ends with nothing written);
+    raises OSError with a one-line message."""
+    import tempfile
+
+    if folder.exists() and not folder.is_dir():
+        raise OSError(f"output folder {folder} exists and is not a folder")
+    missing = [p for p in [folder, *folder.parents] if not p.exists()]
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+    except OSError as error:
+        raise OSError(f"cannot create output folder {folder}: {error}") from None
+    created = [p for p in missing if p.is_dir()]
+    try:
+        with tempfile.TemporaryFile(dir=folder):
+            pass
+    except OSError as error:
+        _remove_folders(created)
+        raise OSError(f"cannot write to output folder {folder}: {error}") from None
+    return created
+
+
+def _remove_folders(created: list[Path]) -> None:
+    """Remove the folders :func:`_prepare_folder` made, innermost first, if still empty."""
+    for path in created:
+        try:
+            path.rmdir()
+        except OSError:
+            break
+
+
+def _write_outputs(args, spec, trajectory, folder: Path, wall: float) -> tuple[dict, list]:
+    """trajectory.npz, summary.json, scene.toml, trajectory.png (and the animation), each
+    written into a temporary folder inside ``folder`` and then renamed into place, so that
+    a file that cannot be written leaves the earlier outputs as they were (OSError) and an
+    interruption leaves nothing partial. Returns the summary and the names of the earlier
+    outputs removed as stale (in :data:`OUTPUT_FILES` but not written by this run)."""
+    import os
+    import shutil
+    import tempfile
+
+    staging = Path(tempfile.mkdtemp(prefix=".jaxsd-writing-", dir=folder))
+    try:
+        summary = _write_files(args, spec, trajectory, staging, wall)
+        for name in summary["files"]:
+            os.replace(staging / name, folder / name)
+    finally:
+        shutil.rmtree(staging, ignore_errors=True)
+    removed = []
+    for name in OUTPUT_FILES:
+        if name not in summary["files"] and (folder / name).exists():
+            (folder / name).unlink()
+            removed.append(name)
+    return summary, removed
+
+
+def _write_files(args, spec, trajectory, folder: Path, wall: float) -> dict:
     """trajectory.npz, summary.json, scene.toml, trajectory.png (and the animation)."""
     import json
     import shutil

@@ -37,6 +37,7 @@ import optax
 from jaxtyping import Array
 
 from . import _mobility, _resistance
+from ._compile import jit
 
 __all__ = ["DirectElimination", "GluingForces", "DenseElimination", "ConstraintSolution"]
 
@@ -88,22 +89,17 @@ def self_set_mobility(x, a, model) -> Array:
     (single-sphere mobilities) for a model without hydrodynamic interactions."""
     if getattr(model, "interactions", True):
         return _mobility.grand_mobility(x, a, model.level)
-    blocks = jax.vmap(lambda r: _mobility.self_mobility_block(r, model.level))(a)
+    blocks = _mobility.self_mobility_block(a, model.level)
     return jax.scipy.linalg.block_diag(*blocks) if a.shape[0] else blocks.reshape(0, 0)
 
 
 def cross_mobility(x_a, a_a, x_b, a_b, model) -> Array:
-    """(n_a k, n_b k) far-field mobility between two disjoint sets of spheres: the pair
-    kernel :func:`jaxsd._mobility.pair_mobility_block` lifted over all (i in a, j in b)."""
-    level = model.level
-    k = COMPONENTS[level]
+    """(n_a k, n_b k) far-field mobility between two disjoint sets of spheres
+    (:func:`jaxsd._mobility.cross_mobility`; zero without hydrodynamic interactions)."""
+    k = COMPONENTS[model.level]
     if not getattr(model, "interactions", True):
         return jnp.zeros((x_a.shape[0] * k, x_b.shape[0] * k))
-    pair = _mobility.pair_mobility_block
-    blocks = jax.vmap(
-        lambda xi, ai: jax.vmap(lambda xj, aj: pair(xi, xj, ai, aj, level))(x_b, a_b)
-    )(x_a, a_a)
-    return blocks.transpose(0, 2, 1, 3).reshape(x_a.shape[0] * k, x_b.shape[0] * k)
+    return _mobility.cross_mobility(x_a, a_a, x_b, a_b, model.level)
 
 
 def lubrication_blocks(position, radius, pair_i, pair_j, model, uniform=False) -> Array:
@@ -134,6 +130,18 @@ def apply_pairs(blocks, pair_i, pair_j, v: Array) -> Array:
     stacked = jnp.concatenate([v[pair_i], v[pair_j]], axis=1)
     product = jnp.einsum("pab,pb->pa", blocks, stacked)
     return out.at[pair_i].add(product[:, :q]).at[pair_j].add(product[:, q:])
+
+
+@jit
+def solve(constraint, cache, scene, mobile, t, model, guess=None) -> ConstraintSolution:
+    """``constraint.solve(...)`` under one jit of stable identity.
+
+    Callers that are traced several times (diffrax traces a vector field for its shape
+    checks, its first stage, the stage loop and the dense output) then reuse one traced
+    and lowered solve instead of tracing the resistance assembly again each time: measured
+    on the 2d-11 trajectory at FTS + lubrication, tracing went from 6.7 s to under 2 s
+    (``benchmarks/bench_compile.py``)."""
+    return constraint.solve(cache, scene, mobile, t, model, guess)
 
 
 class AbstractConstraint(eqx.Module):
@@ -335,6 +343,14 @@ class GluingForces(AbstractConstraint):
     optimiser: optax.GradientTransformation = eqx.field(static=True, default=DEFAULT_OPTIMISER)
     tolerance: Array = eqx.field(converter=lambda x: jnp.asarray(x, dtype=float), default=1e-5)
     max_iterations: int = eqx.field(static=True, default=500)
+
+    def __check_init__(self):
+        # max_iterations = 0 would return the starting guess (the single-sphere drag) as
+        # the answer, a few per cent off, with no sign of it.
+        it = self.max_iterations
+        if isinstance(it, bool) or not isinstance(it, (int, np.integer)) or it < 1:
+            raise ValueError(f"GluingForces max_iterations must be a positive int (updates "
+                             f"of the optimiser), got {it!r}")  # fmt: skip
 
     def solve(self, cache, scene, mobile, t, model, guess=None) -> ConstraintSolution:
         _, q = sizes(model)

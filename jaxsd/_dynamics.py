@@ -14,6 +14,19 @@ Built-in stops: an overlap beyond ``OVERLAP_TOLERANCE`` (root-found; see ``on_ov
 a non-finite velocity (the vector field then returns zero and raises the ``nonfinite``
 flag, so that the run stops at the end of that step instead of shrinking its step to
 nothing). The returned :class:`Trajectory` is built in ``_trajectory.py``.
+
+Contact along a step (docs/physics.md, "Contact"): a second thin wrapper solver,
+:class:`_SweptContact`, checks every attempted step along its dense output, not only at its
+end (a sphere carried by a near-uniform velocity would otherwise pass through a fixed one in
+one long step): :func:`swept_min_gap`. The smallest gap is the state's ``sweep`` entry (one
+number per step, read by the step saves, so ``Trajectory.min_gap`` is the minimum along the
+dense output); with ``on_overlap="stop"`` a step whose interior overlaps beyond the tolerance
+while its end does not is rejected (an infinite error estimate: the controller shrinks it)
+until a step ends inside the overlap, where the overlap stop is root-found as usual.
+
+A start that already overlaps beyond the tolerance, or is not finite (possible only under
+tracing: a concrete scene is checked when built), ends the run at t0 with ``overlap`` or
+``non_finite`` (:func:`_flag_start`).
 """
 
 from __future__ import annotations
@@ -24,9 +37,12 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 import optimistix as optx
+from jaxtyping import Array
 
+from ._compile import jit
 from ._constants import OVERLAP_TOLERANCE
-from ._constraint import GluingForces, sizes
+from ._constraint import GluingForces, sizes, solve
+from ._scene import surface_gap
 from ._stops import CrossPlane, EventBisection, LeaveBox, Result, StopCondition, Trapped
 from ._trajectory import Trajectory, _embed, _trajectory
 from ._velocities import mobile_min_gap
@@ -73,6 +89,158 @@ class _WarmStart(diffrax.AbstractWrappedSolver):
     def func(self, terms, t0, y0, args):
         return self.solver.func(terms, t0, y0, args)
 
+    @property
+    def scan_kind(self):
+        # Read by diffrax's ForwardMode / DirectAdjoint (isinstance checks see through a
+        # wrapper); _config sets the wrapped solver's scan kind for them (_scan_kind_for).
+        return getattr(self.solver, "scan_kind", None)
+
+
+#: Pieces of a step in the swept contact check (:func:`swept_min_gap`).
+SWEEP_PIECES = 4
+
+
+def _pair_mask(n: int, total: int) -> np.ndarray:
+    """(n, total) static mask of the pairs counted once: mobile i with sphere j > i."""
+    return np.arange(total)[None, :] > np.arange(n)[:, None]
+
+
+def _separations(scene, mobile: Array, fixed: Array) -> Array:
+    """(..., n, n + m, 3) separations mobile_i - sphere_j (uncounted pairs set to 1, so that
+    no norm of a zero vector is taken)."""
+    others = jnp.concatenate([mobile, fixed], axis=-2)
+    pair = _pair_mask(scene.n_mobile, others.shape[-2])
+    separation = mobile[..., :, None, :] - others[..., None, :, :]
+    return jnp.where(pair[..., None], separation, 1.0)
+
+
+def _pair_gaps(scene, separation: Array) -> Array:
+    pair = _pair_mask(scene.n_mobile, scene.n_mobile + scene.n_fixed)
+    distance = jnp.linalg.norm(separation, axis=-1)
+    gap = surface_gap(distance, scene.mobile_radius[:, None], scene.radius[None, :])
+    return jnp.where(pair, gap, jnp.inf)
+
+
+def swept_min_gap(scene, position_at, t0, t1, start: Array, end: Array) -> Array:
+    """Smallest surface gap with a mobile sphere along one step's dense output.
+
+    ``position_at(t)`` gives the (n, 3) centres inside the step, ``start`` and ``end`` those
+    at t0 and t1. The step is cut into :data:`SWEEP_PIECES` pieces of duration h, and the gap
+    is taken at the pieces' ends. Of all pairs and pieces, the one whose straight chord
+    (between the piece's ends) comes closest gives a time t_c, the chord's closest approach
+    (fixed spheres with a prescribed motion at their positions at each time); that pair's
+    squared distance along the dense output, at t_c and t_c +- h / 4, gives by a parabola
+    the time of its closest approach, where the gap is taken too. Every value is a gap of
+    the dense output itself (never of a chord), so the result is never below the true
+    minimum; it is the minimum where the relative motion is straight (free draining, a
+    uniform flow) and, on curved paths, misses it by the parabola's error at most
+    (docs/physics.md, "Contact").
+    """
+    k = SWEEP_PIECES
+    times = t0 + (t1 - t0) * jnp.linspace(0.0, 1.0, k + 1)
+    inner = jax.vmap(position_at)(times[1:-1])
+    mobile = jnp.concatenate([start[None], inner, end[None]])  # (k + 1, n, 3)
+    separation = _separations(scene, mobile, jax.vmap(scene.fixed_position)(times))
+    at_samples = jnp.min(_pair_gaps(scene, separation))
+    # The closest approach of every piece's chord, for every pair; the closest of all.
+    p, d = separation[:-1], separation[1:] - separation[:-1]  # (k, n, n + m, 3)
+    dd = jnp.sum(d * d, axis=-1)
+    s = jnp.clip(-jnp.sum(p * d, axis=-1) / jnp.where(dd > 0.0, dd, 1.0), 0.0, 1.0)
+    chord = _pair_gaps(scene, p + s[..., None] * d)
+    best = jnp.argmin(chord.reshape(-1))
+    pairs = chord.shape[1] * chord.shape[2]
+    h = (t1 - t0) / k
+    t_c = times[best // pairs] + s.reshape(-1)[best] * h
+    # That pair's squared distance along the dense output about t_c: a parabola's vertex.
+    delta = h / 4.0
+    probe = jnp.clip(t_c + delta * jnp.array([-1.0, 0.0, 1.0]), t0, t1)
+
+    def separations_at(t):
+        return _separations(scene, position_at(t), scene.fixed_position(t))
+
+    near = jax.vmap(separations_at)(probe)  # (3, n, n + m, 3)
+    q = jnp.sum(near * near, axis=-1).reshape(3, -1)[:, best % pairs]
+    curvature = q[0] - 2.0 * q[1] + q[2]
+    convex = curvature > 0.0
+    shift = jnp.where(convex, 0.5 * (q[0] - q[2]) / jnp.where(convex, curvature, 1.0), 0.0)
+    t_v = jnp.clip(t_c + jnp.clip(shift, -1.0, 1.0) * delta, t0, t1)
+    at_probes = jnp.min(_pair_gaps(scene, near))
+    at_vertex = jnp.min(_pair_gaps(scene, separations_at(t_v)))
+    return jnp.minimum(jnp.minimum(at_samples, at_probes), at_vertex)
+
+
+@jit
+def _swept_step(interpolation_cls, scene, t0, t1, dense, start, end):
+    """(:func:`swept_min_gap` of one step, the gap at its end), under one jit of stable
+    identity: diffrax traces a solver's step several times (shapes, the loop body), and a
+    nested jit traces this once."""
+    interpolation = interpolation_cls(t0=t0, t1=t1, **dense)
+    position_at = lambda t: _embed(interpolation.evaluate(t)["position"])  # noqa: E731
+    start, end = _embed(start), _embed(end)
+    return swept_min_gap(scene, position_at, t0, t1, start, end), mobile_min_gap(scene, end, t1)
+
+
+class _SweptContact(diffrax.AbstractWrappedSolver):
+    """Checks each step along its dense output (:func:`swept_min_gap`, module docstring):
+    writes the step's smallest gap to the state's ``sweep`` entry and, when ``reject``,
+    rejects a step that overlaps beyond the tolerance inside but not at its end."""
+
+    solver: diffrax.AbstractSolver
+    scene: eqx.Module
+    reject: bool = eqx.field(static=True)
+
+    @property
+    def term_structure(self):
+        return self.solver.term_structure
+
+    @property
+    def interpolation_cls(self):
+        return self.solver.interpolation_cls
+
+    def order(self, terms):
+        return self.solver.order(terms)
+
+    def strong_order(self, terms):
+        return self.solver.strong_order(terms)
+
+    def error_order(self, terms):
+        return self.solver.error_order(terms)
+
+    def init(self, terms, t0, t1, y0, args):
+        return self.solver.init(terms, t0, t1, y0, args)
+
+    def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
+        y1, y_error, dense, solver_state, result = self.solver.step(
+            terms, t0, t1, y0, args, solver_state, made_jump
+        )
+        frozen = jax.lax.stop_gradient((t0, t1, y0, y1, dense, self.scene))
+        f_t0, f_t1, f_y0, f_y1, f_dense, scene = frozen
+        if all(isinstance(v, dict) and "position" in v for v in f_dense.values()):
+            # Only the centres' interpolant (its other entries would be traced for nothing).
+            f_dense = {key: dict(position=value["position"]) for key, value in f_dense.items()}
+        lowest, end_gap = _swept_step(self.solver.interpolation_cls, scene, f_t0, f_t1,
+                                      f_dense, f_y0["position"], f_y1["position"])  # fmt: skip
+        if self.reject:
+            hidden = (lowest < -OVERLAP_TOLERANCE) & (end_gap >= -OVERLAP_TOLERANCE)
+            y_error = dict(y_error, position=jax.tree_util.tree_map(
+                lambda e: jnp.where(hidden, jnp.inf, e), y_error["position"]))  # fmt: skip
+        y1 = dict(y1, sweep=lowest.astype(jnp.result_type(y0["sweep"])))
+        if isinstance(dense, dict) and isinstance(dense.get("y1"), dict):
+            # The entry is not continuous: its dense output is its value at the step's
+            # start (its derivative is zero), so a run cut short by an event saves no
+            # gap from beyond the event time.
+            dense = dict(dense, y1=dict(dense["y1"], sweep=y0["sweep"]))
+        return y1, y_error, dense, solver_state, result
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)
+
+    @property
+    def scan_kind(self):
+        # Read by diffrax's ForwardMode / DirectAdjoint (isinstance checks see through a
+        # wrapper); _config sets the wrapped solver's scan kind for them (_scan_kind_for).
+        return getattr(self.solver, "scan_kind", None)
+
 
 class _Config(eqx.Module):
     """Static configuration of one compiled solve."""
@@ -97,7 +265,7 @@ def _vector_field(scene, cache, config: _Config):
 
     def field(t, y, guess):
         x = _embed(y["position"])
-        solution = constraint.solve(cache, scene, x, t, model, guess)
+        solution = solve(constraint, cache, scene, x, t, model, guess)
         u = solution.motion[:, :3] + scene.flow
         bad = jnp.logical_not(jnp.all(jnp.isfinite(u)))
         u = jnp.where(bad, 0.0, u)
@@ -108,6 +276,8 @@ def _vector_field(scene, cache, config: _Config):
             out["clock"] = jnp.where(slow, 1.0, jnp.where(clock > 0, -1.0, 0.0))
         if "impulse" in y:
             out["impulse"] = jnp.where(bad, 0.0, solution.gluing)
+        if "sweep" in y:
+            out["sweep"] = jnp.zeros_like(y["sweep"])  # set by _SweptContact, not integrated
         return out
 
     return field
@@ -118,19 +288,35 @@ def _solve_one(scene, cache, mobile0, t0, t1, rtol, atol, ts, config: _Config):
     _, q = sizes(config.model)
     gluing = isinstance(getattr(config.constraint, "inner", config.constraint), GluingForces)
     dims = 2 if config.planar else 3
-    y0 = dict(position=mobile0[:, :dims], nonfinite=jnp.asarray(0.0))
+    # A start that overlaps or is not finite (traced scenes are not checked when built) is
+    # not integrated: the run ends at t0 (t1 and the save times set to t0; _flag_start).
+    start_gap = jax.lax.stop_gradient(mobile_min_gap(scene, mobile0, t0))
+    start_nonfinite = jnp.logical_not(jnp.all(jnp.isfinite(mobile0))) | jnp.isnan(start_gap)
+    start_overlap = jnp.logical_not(start_nonfinite) & (start_gap < -OVERLAP_TOLERANCE)
+    bad_start = start_nonfinite | start_overlap
+    requested_ts = ts
+    t1 = jnp.where(bad_start, t0, t1)
+    if ts is not None:
+        ts = jnp.where(bad_start, t0, ts)
+    y0 = dict(position=mobile0[:, :dims], nonfinite=jnp.asarray(0.0), sweep=start_gap)
     trapped = [s for s in config.stops if isinstance(s, Trapped)]
     if trapped:
         y0["clock"] = jnp.zeros(len(trapped))
     guess0 = None
     if gluing:
-        first = config.constraint.solve(cache, scene, mobile0, t0, config.model, None)
+        first = solve(config.constraint, cache, scene, mobile0, t0, config.model, None)
         guess0 = jax.lax.stop_gradient(first.gluing)
         y0["impulse"] = jnp.zeros((scene.n_fixed, q))
     solver = _WarmStart(config.solver) if gluing else config.solver
+    solver = _SweptContact(solver, scene, reject=config.stop_on_overlap)
 
     def gap(t, y, args, **kwargs):
         return mobile_min_gap(scene, _embed(y["position"]), t)
+
+    def step_gap(t, y, args):
+        # The smallest gap along the step that ended at t (its dense output; the start's
+        # gap at t0), and the gap at t itself (the end of a run cut short by an event).
+        return jnp.minimum(y["sweep"], gap(t, y, args))
 
     def overlap(t, y, args, **kwargs):
         return gap(t, y, args) + OVERLAP_TOLERANCE
@@ -152,7 +338,7 @@ def _solve_one(scene, cache, mobile0, t0, t1, rtol, atol, ts, config: _Config):
     event = diffrax.Event(conds, EventBisection(rtol=1e-13, atol=1e-13), directions)
 
     main = diffrax.SubSaveAt(ts=ts) if config.has_ts else diffrax.SubSaveAt(t0=True, t1=True)
-    steps = diffrax.SubSaveAt(t0=True, steps=True, fn=lambda t, y, args: gap(t, y, args))
+    steps = diffrax.SubSaveAt(t0=True, steps=True, fn=step_gap)
     saveat = diffrax.SaveAt(subs=[main, steps], dense=config.dense)
     norm = lambda y: optx.rms_norm(y["position"])  # noqa: E731
     controller = diffrax.PIDController(rtol=rtol, atol=atol, norm=norm)
@@ -161,16 +347,42 @@ def _solve_one(scene, cache, mobile0, t0, t1, rtol, atol, ts, config: _Config):
         args=guess0, saveat=saveat, stepsize_controller=controller, event=event,
         max_steps=config.max_steps, throw=False, adjoint=config.adjoint,
     )  # fmt: skip
-    return _trajectory(scene, cache, sol, config, guess0)
+    trajectory = _trajectory(scene, cache, sol, config, guess0)
+    return _flag_start(trajectory, start_overlap, start_nonfinite, t0, requested_ts)
 
 
-@eqx.filter_jit
+def _flag_start(trajectory: Trajectory, overlap, nonfinite, t0, ts) -> Trajectory:
+    """The result of a run that was not integrated because its start overlaps (``overlap``)
+    or is not finite: that code, no event, and nothing saved after t0."""
+    code = jnp.where(nonfinite, Result.non_finite,
+                     jnp.where(overlap, Result.overlap, trajectory.result))  # fmt: skip
+    bad = overlap | nonfinite
+    names = ["result", "event"]
+    values = [code.astype(trajectory.result.dtype), jnp.where(bad, -1, trajectory.event)]
+    if ts is not None:
+        keep = jnp.logical_not(bad) | (ts <= t0)
+        names.append("ts")
+        values.append(jnp.where(keep, trajectory.ts, jnp.inf))
+        for name in ("position", "velocity", "angular_velocity", "gluing_force",
+                     "gluing_torque", "iterations", "residual"):  # fmt: skip
+            leaf = getattr(trajectory, name)
+            if leaf is None:
+                continue
+            if not jnp.issubdtype(leaf.dtype, jnp.floating):
+                continue
+            names.append(name)
+            values.append(jnp.where(keep.reshape(keep.shape + (1,) * (leaf.ndim - 1)), leaf,
+                                    jnp.inf))  # fmt: skip
+    return eqx.tree_at(lambda tr: [getattr(tr, n) for n in names], trajectory, values)
+
+
+@jit(what="the trajectory solve")
 def _run(scene, mobile0, t0, t1, rtol, atol, ts, config):
     cache = config.constraint.prepare(scene, config.model)
     return _solve_one(scene, cache, mobile0, t0, t1, rtol, atol, ts, config)
 
 
-@eqx.filter_jit
+@jit(what="the batched trajectory solve")
 def _run_batch(scene, mobile0, t0, t1, rtol, atol, ts, config):
     cache = config.constraint.prepare(scene, config.model)  # once for the whole batch
     one = lambda x: _solve_one(scene, cache, x, t0, t1, rtol, atol, ts, config)  # noqa: E731
@@ -182,7 +394,7 @@ def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, sa
     from ._constraint import AbstractConstraint, DirectElimination
     from ._contact import WithContact, check_contact
     from ._models import StokesianDynamics, check_model
-    from ._scene import check_scene_argument
+    from ._scene import check_scene_argument, check_size_ratios
 
     # Argument checks before any tracing (tests/test_bad_input.py).
     check_scene_argument(scene, "simulate", contact)
@@ -209,17 +421,150 @@ def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, sa
         raise ValueError("planar=True needs every centre, the flow and the loads in z = 0")
     if on_overlap not in ("stop", "continue"):
         raise ValueError(f"on_overlap must be 'stop' or 'continue', got {on_overlap!r}")
-    if not isinstance(max_steps, int) or max_steps < 1:
+    if not isinstance(max_steps, int) or isinstance(max_steps, bool) or max_steps < 1:
         raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
+    _check_stop_spheres(stops, scene)
+    model = StokesianDynamics() if model is None else model
+    adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
+    if not isinstance(adjoint, diffrax.AbstractAdjoint):
+        raise TypeError(f"simulate: adjoint must be a diffrax adjoint (e.g. "
+                        f"diffrax.ForwardMode()), got {adjoint!r}")  # fmt: skip
+    check_size_ratios(scene, model, "simulate")
     return _Config(
-        model=StokesianDynamics() if model is None else model,
+        model=model,
         constraint=constraint,
-        solver=diffrax.Tsit5() if solver is None else solver,
+        solver=_scan_kind_for(diffrax.Tsit5() if solver is None else solver, adjoint),
         stops=stops, max_steps=max_steps, planar=bool(planar), dense=bool(dense),
         save_velocities=bool(save_velocities), has_ts=has_ts,
-        adjoint=diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint,
+        adjoint=adjoint,
         stop_on_overlap=on_overlap == "stop",
     )  # fmt: skip
+
+
+def _check_stop_spheres(stops, scene) -> None:
+    """A stop condition's ``sphere`` must name a mobile sphere of this scene."""
+    for stop in stops:
+        sphere = getattr(stop, "sphere", None)
+        if sphere is not None and sphere >= scene.n_mobile:
+            n = scene.n_mobile
+            count = "1 mobile sphere (index 0)" if n == 1 else f"{n} mobile spheres (0 to {n - 1})"
+            raise ValueError(f"simulate: {type(stop).__name__}(sphere={sphere}) names mobile "
+                             f"sphere {sphere}; the scene has {count}")  # fmt: skip
+
+
+def available_memory() -> int | None:
+    """Bytes of memory a run can use: the device's limit where JAX reports one (GPUs),
+    else the machine's physical memory; None if neither is known."""
+    limits = []
+    try:
+        stats = jax.devices()[0].memory_stats() or {}
+        if stats.get("bytes_limit"):
+            limits.append(int(stats["bytes_limit"]))
+    except Exception:  # noqa: BLE001 - a backend without memory statistics
+        pass
+    try:
+        import os
+
+        limits.append(os.sysconf("SC_PAGE_SIZE") * os.sysconf("SC_PHYS_PAGES"))
+    except (AttributeError, OSError, ValueError):
+        pass
+    return min(limits) if limits else None
+
+
+def run_memory(
+    n_mobile: int,
+    n_fixed: int,
+    n_save: int,
+    max_steps: int,
+    *,
+    dims: int = 3,
+    dense: bool = True,
+    save_velocities: bool = False,
+    gluing_q: int = 0,
+    trapped: int = 0,
+    batch: int = 1,
+    itemsize: int = 8,
+) -> tuple[int, int]:
+    """(bytes of the step history, bytes of the saved output) of a run, as allocated up
+    front by diffrax: per step its time and gap and, with ``dense``, the interpolant (start,
+    end and up to 14 stages of the state); per save point the state (and the velocities and
+    gluing forces with ``save_velocities``); times ``batch``."""  # fmt: skip
+    state = n_mobile * dims + 2 + trapped + n_fixed * gluing_q
+    per_step = 2 + (16 * state if dense else 0)
+    per_save = 1 + state + ((6 * n_mobile + 6 * n_fixed + 2) if save_velocities else 0)
+    return (batch * itemsize * (max_steps + 1) * per_step,
+            batch * itemsize * n_save * per_save)  # fmt: skip
+
+
+def check_run_memory(
+    caller: str, n_mobile: int, n_fixed: int, n_save: int, max_steps: int, **kwargs
+) -> None:
+    """ValueError before compilation when :func:`run_memory` exceeds
+    :func:`available_memory` (instead of an out-of-memory failure inside NumPy or XLA)."""
+    steps, saves = run_memory(n_mobile, n_fixed, n_save, max_steps, **kwargs)
+    limit = available_memory()
+    if limit is None or steps + saves <= limit:
+        return
+    gib = 2.0**30
+    raise ValueError(
+        f"{caller}: the run would need about {(steps + saves) / gib:.3g} GiB "
+        f"(max_steps = {max_steps}: {steps / gib:.3g} GiB of step history"
+        f"{' and dense output' if kwargs.get('dense', True) else ''}; {n_save} save points: "
+        f"{saves / gib:.3g} GiB), more than the {limit / gib:.3g} GiB of memory here; lower "
+        "max_steps or the number of save points"
+        + (", or pass dense=False" if kwargs.get("dense", True) else "")
+    )
+
+
+def _check_memory(scene, config: _Config, ts, batch: int = 1, caller: str = "simulate"):
+    _, q = sizes(config.model)
+    gluing = isinstance(getattr(config.constraint, "inner", config.constraint), GluingForces)
+    check_run_memory(
+        caller, scene.n_mobile, scene.n_fixed, 2 if ts is None else int(ts.shape[0]),
+        config.max_steps, dims=2 if config.planar else 3, dense=config.dense,
+        save_velocities=config.save_velocities, gluing_q=q if gluing else 0,
+        trapped=sum(isinstance(s, Trapped) for s in config.stops), batch=batch,
+        itemsize=np.dtype(scene.mobile.dtype).itemsize,
+    )  # fmt: skip
+
+
+def _scan_kind_for(solver, adjoint):
+    """The solver with the stage-loop kind diffrax's ForwardMode ("lax") and DirectAdjoint
+    ("bounded") need for forward-mode autodiff. diffrax sets it itself, but only on a bare
+    Runge-Kutta solver: jaxsd wraps the solver (_SweptContact, _WarmStart), so it is set
+    here, before wrapping."""
+    kinds = [(diffrax.ForwardMode, "lax"), (diffrax.DirectAdjoint, "bounded")]
+    kind = next((k for cls, k in kinds if isinstance(adjoint, cls)), None)
+    if kind is None or not isinstance(solver, diffrax.AbstractRungeKutta):
+        return solver
+    if getattr(solver, "scan_kind", "set") is not None:
+        return solver
+    return eqx.tree_at(lambda s: s.scan_kind, solver, kind, is_leaf=lambda x: x is None)
+
+
+#: The error for forward-mode autodiff through a reverse-mode-only adjoint (simulate's
+#: ``adjoint`` argument, docs/gradients.md).
+FORWARD_MODE_MESSAGE = (
+    "simulate: forward-mode autodiff (jax.jvp, jax.jacfwd) cannot go through "
+    "adjoint={adjoint}, which supports reverse mode (jax.grad, jax.vjp, jax.jacrev) only "
+    "(it is a jax.custom_vjp). Pass adjoint=diffrax.ForwardMode() to simulate for "
+    "jax.jvp / jax.jacfwd (forward mode only), or adjoint=diffrax.DirectAdjoint() for both "
+    "modes (e.g. jax.hessian), which is slower; see docs/gradients.md."
+)
+
+
+def _differentiable(run, *args):
+    """``run(*args)``; forward-mode autodiff through a reverse-mode-only adjoint (diffrax's
+    custom_vjp) raises :data:`FORWARD_MODE_MESSAGE` instead of JAX's own message. (Under a
+    user's ``jax.jacfwd(jax.jit(f))`` the jvp is taken outside this call and JAX's message
+    stands.)"""
+    try:
+        return run(*args)
+    except TypeError as err:
+        if "forward-mode autodiff" not in str(err) or "custom_vjp" not in str(err):
+            raise
+        adjoint = type(args[-1].adjoint).__name__
+        raise TypeError(FORWARD_MODE_MESSAGE.format(adjoint=f"diffrax.{adjoint}()")) from err
 
 
 def _planarity(scene) -> tuple[bool, bool]:
@@ -240,7 +585,31 @@ def _times(t0, t1, rtol, atol, ts):
     if ts is not None and ts.ndim != 1:
         raise ValueError(f"ts must be one-dimensional, got shape {ts.shape}")
     _check_times(t0, t1, rtol, atol)
+    _check_ts(ts, t0, t1)
     return as_float(t0), as_float(t1), as_float(rtol), as_float(atol), ts
+
+
+def _check_ts(ts, t0, t1) -> None:
+    """Concrete save times: finite, sorted, within [t0, t1] (diffrax checks these only
+    when the compiled run starts, with a message of its own)."""
+    from ._scene import _is_concrete
+
+    if ts is None or not _is_concrete(ts, t0, t1):
+        return
+    values, t0, t1 = np.asarray(ts), float(t0), float(t1)
+    if values.size == 0:
+        raise ValueError("simulate: ts is empty; give at least one save time (or ts=None)")
+    if not np.all(np.isfinite(values)):
+        i = int(np.argmax(~np.isfinite(values)))
+        raise ValueError(f"simulate: ts must be finite; ts[{i}] = {values[i]}")
+    if np.any(np.diff(values) < 0.0):
+        i = int(np.argmax(np.diff(values) < 0.0)) + 1
+        raise ValueError(f"simulate: ts must be sorted (non-decreasing); ts[{i}] = "
+                         f"{values[i]:g} comes after ts[{i - 1}] = {values[i - 1]:g}")  # fmt: skip
+    if values[0] < t0 or values[-1] > t1:
+        i, side = (0, "before t0") if values[0] < t0 else (len(values) - 1, "past t1")
+        raise ValueError(f"simulate: ts must lie in [t0, t1] = [{t0:g}, {t1:g}]; ts[{i}] = "
+                         f"{values[i]:g} is {side}")  # fmt: skip
 
 
 def _check_times(t0, t1, rtol, atol) -> None:
@@ -303,7 +672,9 @@ def simulate(
         rtol, atol: step-size controller tolerances on the positions.
         solver: a diffrax solver (default ``diffrax.Tsit5()``; ``Dopri5`` works too).
         max_steps: solver step limit (the run then ends with ``Result.max_steps_reached``).
-        ts: save times (default: t0 and the end of the run).
+            diffrax allocates the step history (and the dense output) for all of them up
+            front: a value whose memory exceeds the machine's is refused (ValueError).
+        ts: save times (default: t0 and the end of the run): sorted, within [t0, t1].
         stop: a :class:`StopCondition` or a tuple of them (:class:`CrossPlane`,
             :class:`LeaveBox`, :class:`Trapped`).
         throw: raise (``eqx.error_if``) if the run did not end with ``successful`` or a user
@@ -312,18 +683,39 @@ def simulate(
             only: a traced scene is integrated in 3-D unless ``planar=True`` is given).
         dense: keep the dense output (needed by :func:`jaxsd.waiting_time`).
         save_velocities: also return velocities and gluing forces at ``ts``.
-        adjoint: a diffrax adjoint (default ``RecursiveCheckpointAdjoint``; ``jax.grad`` of a
-            trajectory works with the direct constraint methods).
+        adjoint: how the solve is differentiated (``docs/gradients.md``). Default
+            ``diffrax.RecursiveCheckpointAdjoint()``: reverse mode (``jax.grad``,
+            ``jax.vjp``, ``jax.jacrev``; with the direct constraint methods). Forward mode
+            (``jax.jvp``, ``jax.jacfwd``) through it raises a TypeError that names the fix:
+            ``adjoint=diffrax.ForwardMode()`` (forward mode only; the cheaper choice for one
+            input), or ``diffrax.DirectAdjoint()`` for both modes (``jax.hessian``). The
+            default is kept, not replaced by DirectAdjoint, because DirectAdjoint costs
+            reverse mode (measured on 2d-11, a = 4.5, b = 0, d = 0.3, FTS, t1 = 60,
+            planar, default tolerances, 2 shared CPU cores; ``docs/gradients.md``,
+            ``docs/measure_gradients.py``): its jax.grad compiled in 209 s against 154 s
+            and ran in 2.9 s against 1.45 s, and plain runs were up to 1.5x slower.
+            ForwardMode's jax.jacfwd of the same run: 49 s to compile, 0.79 s to run, the
+            same derivative to 1e-10.
         on_overlap: ``"stop"`` (default): end the run (``Result.overlap``) where a gap
             crosses ``-OVERLAP_TOLERANCE``; ``"continue"``: carry on (the lubrication stays
             clamped at ``LUBRICATION_GAP_CUTOFF``) and count the steps beyond the tolerance
-            in ``Trajectory.overlap_steps_beyond_tolerance``.
+            in ``Trajectory.overlap_steps_beyond_tolerance``. Gaps are checked along each
+            step's dense output, not only at its end, so a long step cannot carry a sphere
+            through another unseen; ``Trajectory.min_gap`` is the minimum along it
+            (docs/physics.md, "Contact"). A start that overlaps beyond the tolerance or is
+            not finite (possible under tracing only) ends at t0 with ``overlap`` or
+            ``non_finite``.
         contact: a contact model (e.g. :class:`jaxsd.Repulsion`: short-range repulsion
             between surfaces, added to the mobile spheres' external force at every
             evaluation); None (default): the lubrication clamp and ``on_overlap`` alone.
 
     Returns:
         :class:`Trajectory`.
+
+    Raises:
+        ValueError / TypeError: bad arguments, before compilation (tests/test_bad_input.py),
+            among them size ratios beyond the two-sphere table's [0.1, 10] for a model with
+            lubrication, and a stop condition naming a mobile sphere the scene lacks.
 
     Batches: ``jax.vmap`` over a function that builds the scene and calls ``simulate``
     works (pass ``planar=True`` for planar sweeps); :func:`simulate_batch` does the common
@@ -334,8 +726,9 @@ def simulate(
                      planar_ok=_planarity(scene), on_overlap=on_overlap,
                      contact=contact)  # fmt: skip
     t0, t1, rtol, atol, ts = _times(t0, t1, rtol, atol, ts)
-    trajectory = _run(scene, scene.mobile, t0, t1, rtol, atol, ts, config)
-    return _maybe_throw(trajectory, throw)
+    _check_memory(scene, config, ts)
+    trajectory = _differentiable(_run, scene, scene.mobile, t0, t1, rtol, atol, ts, config)
+    return _maybe_throw(_named(trajectory), throw)
 
 
 def simulate_batch(scene, mobile_positions, **kwargs) -> Trajectory:
@@ -367,8 +760,9 @@ def simulate_batch(scene, mobile_positions, **kwargs) -> Trajectory:
                                     kwargs.pop("atol", 1e-8), kwargs.pop("ts", None))  # fmt: skip
     if kwargs:
         raise TypeError(f"simulate_batch got unexpected arguments {sorted(kwargs)}")
-    trajectory = _run_batch(scene, positions, t0, t1, rtol, atol, ts, config)
-    return _maybe_throw(trajectory, throw)
+    _check_memory(scene, config, ts, batch=positions.shape[0], caller="simulate_batch")
+    trajectory = _differentiable(_run_batch, scene, positions, t0, t1, rtol, atol, ts, config)
+    return _maybe_throw(_named(trajectory), throw)
 
 
 def _check_starts(scene, positions) -> None:
@@ -399,6 +793,16 @@ def _check_starts(scene, positions) -> None:
             f"mobile_positions[{b}]: mobile sphere {i} and {other} overlap by "
             f"{-gap[b, i, j]:.3g} radii (tolerance {OVERLAP_TOLERANCE:g})"
         )
+
+
+def _named(trajectory: Trajectory) -> Trajectory:
+    """The trajectory with its result code wrapped so that it prints its name
+    (:class:`jaxsd._result.ResultCode`; still compares equal to the integer codes)."""
+    from ._result import ResultCode
+
+    if isinstance(trajectory.result, ResultCode):
+        return trajectory
+    return eqx.tree_at(lambda tr: tr.result, trajectory, ResultCode(trajectory.result))
 
 
 def _maybe_throw(trajectory: Trajectory, throw: bool) -> Trajectory:

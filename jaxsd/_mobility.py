@@ -61,7 +61,6 @@ from __future__ import annotations
 import functools
 import math
 
-import jax
 import jax.numpy as jnp
 import numpy as np
 
@@ -106,7 +105,7 @@ def level_size(level: str) -> int:
 # --------------------------------------------------------------------------------------
 
 
-def pair_tensors(d, f, level: str) -> dict:
+def pair_tensors(d, f, level: str, xp=jnp) -> dict:
     r"""Row blocks of one ordered pair (p <- q) from its scalar functions.
 
     With d the unit vector from sphere p to sphere q (Jeffrey & Onishi 1984 sec. 1;
@@ -125,38 +124,43 @@ def pair_tensors(d, f, level: str) -> dict:
     ``M5 = x^m (3/2) b b^T + 2 y^m (V - b b^T) + z^m (I - (3/2) b b^T - 2 (V - b b^T))``,
     with v_m = B^m d, b_m = d . B^m . d, V = [v_m . v_n].
 
+    The kernels evaluate these forms once, in NumPy, in the pair frame (d = e_z; see
+    :func:`pair_frame_basis`) and rotate the result (:func:`pair_rotation`); this
+    function is their one definition.
+
     Arguments:
         d: (3,) unit vector from the row sphere p to the column sphere q.
         f: mapping of the names in ``FUNCTION_NAMES[level]`` to scalars (dimensional).
         level: "F", "FT" or "FTS".
+        xp: the array module (``jax.numpy``, or ``numpy`` for the pair-frame basis).
 
     Returns:
         dict with ``A`` (3,3) and, from FT, ``B``, ``C`` (3,3) and, at FTS, ``G``, ``H``
         (5,3) and ``M`` (5,5): the rows (U|Omega|E) or (F|T|S) of sphere p against the
         columns (F|U), (F|U), (S|E) of sphere q.
     """
-    eye = jnp.eye(3, dtype=d.dtype)
-    dd = jnp.outer(d, d)
+    eye = xp.eye(3, dtype=d.dtype)
+    dd = xp.outer(d, d)
     out = {"A": f["xa"] * dd + f["ya"] * (eye - dd)}
     if level == "F":
         return out
-    out["B"] = f["yb"] * jnp.einsum("ijk,k->ij", jnp.asarray(_LEVI_CIVITA, d.dtype), d)
+    out["B"] = f["yb"] * xp.einsum("ijk,k->ij", xp.asarray(_LEVI_CIVITA, d.dtype), d)
     out["C"] = f["xc"] * dd + f["yc"] * (eye - dd)
     if level == "FT":
         return out
-    basis = jnp.asarray(STRESSLET_BASIS, d.dtype)
-    v = jnp.einsum("mij,j->mi", basis, d)  # (5, 3)
+    basis = xp.asarray(STRESSLET_BASIS, d.dtype)
+    v = xp.einsum("mij,j->mi", basis, d)  # (5, 3)
     b = v @ d  # (5,)
-    bd = jnp.outer(b, d)
+    bd = xp.outer(b, d)
     out["G"] = f["xg"] * bd + 2.0 * f["yg"] * (v - bd)
-    out["H"] = 2.0 * f["yh"] * jnp.cross(jnp.broadcast_to(d, v.shape), v)
-    p0 = 1.5 * jnp.outer(b, b)
-    p1 = 2.0 * (v @ v.T - jnp.outer(b, b))
-    out["M"] = f["xm"] * p0 + f["ym"] * p1 + f["zm"] * (jnp.eye(5, dtype=d.dtype) - p0 - p1)
+    out["H"] = 2.0 * f["yh"] * xp.cross(xp.broadcast_to(d, v.shape), v)
+    p0 = 1.5 * xp.outer(b, b)
+    p1 = 2.0 * (v @ v.T - xp.outer(b, b))
+    out["M"] = f["xm"] * p0 + f["ym"] * p1 + f["zm"] * (xp.eye(5, dtype=d.dtype) - p0 - p1)
     return out
 
 
-def assemble_pair_block(row: dict, reverse: dict, level: str):
+def assemble_pair_block(row: dict, reverse: dict, level: str, xp=jnp):
     """The (k, k) block (p, q) of a symmetric grand matrix from row blocks.
 
     ``row`` holds the blocks of (p <- q) and ``reverse`` those of (q <- p) (from
@@ -170,14 +174,97 @@ def assemble_pair_block(row: dict, reverse: dict, level: str):
     if level == "F":
         return row["A"]
     if level == "FT":
-        return jnp.block([[row["A"], reverse["B"].T], [row["B"], row["C"]]])
-    return jnp.block(
+        return xp.block([[row["A"], reverse["B"].T], [row["B"], row["C"]]])
+    return xp.block(
         [
             [row["A"], reverse["B"].T, reverse["G"].T],
             [row["B"], row["C"], reverse["H"].T],
             [row["G"], row["H"], row["M"]],
         ]
     )
+
+
+# --------------------------------------------------------------------------------------
+# The pair frame: blocks built at d = e_z and rotated
+# --------------------------------------------------------------------------------------
+
+
+@functools.cache
+def pair_frame_basis(level: str, row_sign: int, reverse_sign: int) -> np.ndarray:
+    """(2, F, k, k) NumPy float64: the block :func:`assemble_pair_block` in the pair frame,
+    as a linear map of the scalar functions. With ``row`` built at d = row_sign e_z and
+    ``reverse`` at d = reverse_sign e_z, the block is
+    ``sum_n f_n basis[0, n] + sum_n g_n basis[1, n]`` for row functions f and reverse
+    functions g in the order of ``FUNCTION_NAMES[level]``.
+
+    Building the blocks this way is one contraction with a constant (a few XLA operations
+    per pair) instead of the tensor forms of :func:`pair_tensors` written out per pair
+    (hundreds), which was most of the compile time of every jaxsd solve."""
+    names = FUNCTION_NAMES[level]
+    e_z = np.array([0.0, 0.0, 1.0])
+    zero = dict.fromkeys(names, 0.0)
+
+    def block(row_f, reverse_f):
+        row = pair_tensors(row_sign * e_z, row_f, level, xp=np)
+        reverse = pair_tensors(reverse_sign * e_z, reverse_f, level, xp=np)
+        return assemble_pair_block(row, reverse, level, xp=np)
+
+    rows = [block({**zero, name: 1.0}, zero) for name in names]
+    reverses = [block(zero, {**zero, name: 1.0}) for name in names]
+    return np.stack([np.stack(rows), np.stack(reverses)])
+
+
+def pair_frame_block(row_f: dict, reverse_f: dict, level: str, row_sign=1, reverse_sign=-1):
+    """The (..., k, k) pair-frame blocks of :func:`pair_frame_basis` for the scalar
+    functions ``row_f`` and ``reverse_f`` (mappings of ``FUNCTION_NAMES[level]`` to arrays
+    of one batch shape ``...``)."""
+    names = FUNCTION_NAMES[level]
+    basis = pair_frame_basis(level, row_sign, reverse_sign)
+    f = jnp.stack([jnp.asarray(g[n]) for g in (row_f, reverse_f) for n in names], axis=-1)
+    flat = jnp.asarray(basis.reshape((-1,) + basis.shape[2:]), f.dtype)
+    return jnp.einsum("...n,nab->...ab", f, flat)
+
+
+def pair_rotation(d, level: str):
+    """(..., k, k) orthogonal Q taking pair-frame generalised vectors (d = e_z) to the lab
+    frame, for unit vectors d (..., 3), so that a block X built in the pair frame is
+    ``Q X Q^T`` in the lab frame.
+
+    The frame map is a reflection H = I - 2 v v^T / |v|^2 with v = e_z - sigma d, sigma =
+    +1 if d_z < 0 else -1 (so |v|^2 >= 2: no degenerate direction), which sends e_z to
+    sigma d. P = sigma H maps e_z to d. Polar vectors (U, F) transform with P,
+    pseudo-vectors (Omega, T) with det(P) P = -H, the stresslet 5-vectors with
+    Q5[m, n] = B^m : (P B^n P^T). Any map with P e_z = d gives the same lab blocks, since
+    the pair-frame blocks are invariant under rotations about e_z and covariant under
+    reflections (the pseudo-vector sign), so the choice of sigma leaves no seam."""
+    d = jnp.asarray(d)
+    sigma = jnp.where(d[..., 2:] < 0.0, 1.0, -1.0).astype(d.dtype)  # (..., 1)
+    v = jnp.asarray([0.0, 0.0, 1.0], d.dtype) - sigma * d
+    vv = v[..., :, None] * v[..., None, :]
+    h = jnp.eye(3, dtype=d.dtype) - 2.0 * vv / jnp.sum(v * v, axis=-1)[..., None, None]
+    p = sigma[..., None] * h
+    if level == "F":
+        return p
+    k = level_size(level)
+    q = jnp.zeros(d.shape[:-1] + (k, k), d.dtype)
+    q = q.at[..., :3, :3].set(p).at[..., 3:6, 3:6].set(-h)
+    if level == "FT":
+        return q
+    basis = jnp.asarray(STRESSLET_BASIS, d.dtype)
+    q5 = jnp.einsum("mij,...ia,nab,...jb->...mn", basis, p, basis, p)
+    return q.at[..., 6:, 6:].set(q5)
+
+
+def rotate_block(q, block):
+    """``Q X Q^T`` for rotations q (..., k, k): pair-frame blocks (..., k, k) or pair
+    matrices (..., 2k, 2k) (both spheres' components rotated alike) in the lab frame."""
+    k = q.shape[-1]
+    if block.shape[-1] == k:
+        return jnp.einsum("...ab,...bc,...dc->...ad", q, block, q)
+    n = block.shape[-1] // k
+    x = block.reshape(block.shape[:-2] + (n, k, n, k))
+    out = jnp.einsum("...ab,...ibjc,...dc->...iajd", q, x, q)
+    return out.reshape(block.shape)
 
 
 # --------------------------------------------------------------------------------------
@@ -269,20 +356,21 @@ def self_mobility_block(a, level: str):
     """Single-sphere mobility: diag(1/(6 pi a) I3 [, 1/(8 pi a^3) I3 [, 3/(20 pi a^3) I5]]).
 
     Arguments:
-        a: radius (scalar).
+        a: radius (scalar, or an array of radii: one block each).
         level: "F", "FT" or "FTS".
 
     Returns:
-        (k, k) array, k = 3, 6, 11.
+        (..., k, k) array, k = 3, 6, 11.
     """
     k = level_size(level)
-    a = jnp.asarray(a)
-    diag = [jnp.full((3,), 1.0 / (6.0 * jnp.pi * a))]
+    a = jnp.asarray(a)[..., None]
+    diag = [jnp.broadcast_to(1.0 / (6.0 * jnp.pi * a), a.shape[:-1] + (3,))]
     if k > 3:
-        diag.append(jnp.full((3,), 1.0 / (8.0 * jnp.pi * a**3)))
+        diag.append(jnp.broadcast_to(1.0 / (8.0 * jnp.pi * a**3), a.shape[:-1] + (3,)))
     if k > 6:
-        diag.append(jnp.full((5,), 3.0 / (20.0 * jnp.pi * a**3)))
-    return jnp.diag(jnp.concatenate(diag))
+        diag.append(jnp.broadcast_to(3.0 / (20.0 * jnp.pi * a**3), a.shape[:-1] + (5,)))
+    diag = jnp.concatenate(diag, axis=-1)
+    return diag[..., :, None] * jnp.eye(k, dtype=diag.dtype)
 
 
 def pair_mobility_block(x_i, x_j, a_i, a_j, level: str):
@@ -290,30 +378,33 @@ def pair_mobility_block(x_i, x_j, a_i, a_j, level: str):
     (radius a_i, centre x_i) due to the generalised force on sphere j.
 
     Arguments:
-        x_i, x_j: (3,) centres; they must differ.
-        a_i, a_j: radii.
+        x_i, x_j: (..., 3) centres; they must differ. Leading axes are pairs (broadcast).
+        a_i, a_j: radii (scalars or arrays broadcasting with the leading axes).
         level: "F", "FT" or "FTS".
 
     Returns:
-        (k, k) array. ``pair_mobility_block(x_j, x_i, a_j, a_i, level)`` is its transpose.
+        (..., k, k) array. ``pair_mobility_block(x_j, x_i, a_j, a_i, level)`` is its
+        transpose. Built in the pair frame and rotated (:func:`pair_rotation`), batched by
+        broadcasting rather than ``vmap`` (cheaper to trace and to compile).
     """
     level_size(level)
-    x_i = jnp.asarray(x_i)
-    x_j = jnp.asarray(x_j)
-    delta = x_j - x_i
-    r = jnp.sqrt(jnp.sum(delta * delta))
-    d = delta / r
-    row = pair_tensors(d, mobility_functions(r, a_i, a_j, level), level)
-    rev = pair_tensors(-d, mobility_functions(r, a_j, a_i, level), level)
-    return assemble_pair_block(row, rev, level)
+    delta = jnp.asarray(x_j) - jnp.asarray(x_i)
+    r = jnp.sqrt(jnp.sum(delta * delta, axis=-1))
+    d = delta / r[..., None]
+    local = pair_frame_block(
+        mobility_functions(r, a_i, a_j, level), mobility_functions(r, a_j, a_i, level), level
+    )
+    return rotate_block(pair_rotation(d, level), local)
 
 
-def _grand_mobility_entry(x_i, x_j, a_i, a_j, same, level):
-    # Self pairs get a safe stand-in displacement so that no inf/nan reaches the
-    # gradient of the masked branch (the "double where").
-    safe = jnp.where(same, x_i + jnp.array([2.0, 0.0, 0.0]) * (a_i + a_j), x_j)
-    pair = pair_mobility_block(x_i, safe, a_i, a_j, level)
-    return jnp.where(same, self_mobility_block(a_i, level), pair)
+def cross_mobility(x_a, a_a, x_b, a_b, level: str):
+    """(n_a k, n_b k) far-field mobility between two disjoint sets of spheres, every block
+    :func:`pair_mobility_block` (i in a, j in b)."""
+    k = level_size(level)
+    blocks = pair_mobility_block(
+        x_a[:, None, :], x_b[None, :, :], a_a[:, None], a_b[None, :], level
+    )
+    return blocks.transpose(0, 2, 1, 3).reshape(x_a.shape[0] * k, x_b.shape[0] * k)
 
 
 def grand_mobility(position, radius, level: str):
@@ -334,13 +425,13 @@ def grand_mobility(position, radius, level: str):
         raise ValueError(f"position must have shape (N, 3); got {position.shape}")
     n = position.shape[0]
     radius = jnp.broadcast_to(jnp.asarray(radius, position.dtype), (n,))
-    idx_i, idx_j = np.divmod(np.arange(n * n), n)
-    entry = functools.partial(_grand_mobility_entry, level=level)
-    blocks = jax.vmap(entry)(
-        position[idx_i],
-        position[idx_j],
-        radius[idx_i],
-        radius[idx_j],
-        jnp.asarray(idx_i == idx_j),
-    )
-    return blocks.reshape(n, n, k, k).transpose(0, 2, 1, 3).reshape(n * k, n * k)
+    same = np.eye(n, dtype=bool)
+    a_i, a_j = radius[:, None], radius[None, :]
+    # Self pairs get a safe stand-in displacement so that no inf/nan reaches the
+    # gradient of the masked branch (the "double where").
+    stand_in = position[:, None, :] + jnp.array([2.0, 0.0, 0.0]) * (a_i + a_j)[..., None]
+    x_j = jnp.where(same[..., None], stand_in, position[None, :, :])
+    pair = pair_mobility_block(position[:, None, :], x_j, a_i, a_j, level)
+    own = jnp.broadcast_to(self_mobility_block(radius, level)[:, None], pair.shape)
+    blocks = jnp.where(same[..., None, None], own, pair)
+    return blocks.transpose(0, 2, 1, 3).reshape(n * k, n * k)

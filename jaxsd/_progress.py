@@ -9,7 +9,6 @@ reports progress. It gives the numbers of ``jax.vmap(fn)`` on the whole batch.
 from __future__ import annotations
 
 import sys
-import time
 from collections.abc import Callable
 from typing import Any
 
@@ -18,39 +17,45 @@ import numpy as np
 
 
 class Progress:
-    """A one-line text progress bar on a stream (standard error by default).
+    """A progress bar (``tqdm``, the ecosystem's standard: a text line in a terminal, a
+    widget in a notebook through ``tqdm.auto``).
 
     Arguments:
         total: number of items.
         description: a short label.
-        stream: where to write; nothing is written when ``enabled`` is false.
-        enabled: default: write only when the stream is a terminal or ``force`` is set.
+        stream: where a text bar writes (standard error by default).
+        enabled: default: when the stream is a terminal or this runs in a notebook.
     """
 
     def __init__(self, total: int, description: str = "", *, stream=None, enabled=None):
         self.total = max(int(total), 1)
-        self.description = description
         self.stream = sys.stderr if stream is None else stream
-        is_tty = getattr(self.stream, "isatty", lambda: False)()
-        self.enabled = is_tty if enabled is None else bool(enabled)
+        if enabled is None:
+            enabled = getattr(self.stream, "isatty", lambda: False)() or _in_notebook()
+        self.enabled = bool(enabled)
+        if stream is None:
+            from tqdm.auto import tqdm  # a widget in notebooks
+        else:
+            from tqdm import tqdm
+        self._bar = tqdm(total=self.total, desc=description, file=self.stream,
+                         disable=not self.enabled, leave=True)  # fmt: skip
         self.done = 0
-        self.start = time.perf_counter()
 
     def update(self, n: int = 1) -> None:
-        self.done = min(self.done + n, self.total)
-        if not self.enabled:
-            return
-        elapsed = time.perf_counter() - self.start
-        frac = self.done / self.total
-        bar = "#" * int(30 * frac)
-        eta = elapsed / frac - elapsed if frac > 0 else float("nan")
-        self.stream.write(
-            f"\r{self.description} [{bar:<30}] {self.done}/{self.total}"
-            f"  {elapsed:6.1f}s elapsed, ~{eta:5.1f}s left"
-        )
+        n = min(n, self.total - self.done)
+        self.done += n
+        self._bar.update(n)
         if self.done == self.total:
-            self.stream.write("\n")
-        self.stream.flush()
+            self._bar.close()
+
+
+def _in_notebook() -> bool:
+    try:
+        from IPython import get_ipython
+    except ImportError:
+        return False
+    shell = get_ipython()
+    return shell is not None and type(shell).__name__ == "ZMQInteractiveShell"
 
 
 def chunked_vmap(

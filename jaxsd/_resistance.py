@@ -66,6 +66,7 @@ Policies (``_constants``):
 from __future__ import annotations
 
 import functools
+import math
 import warnings
 from typing import NamedTuple
 
@@ -74,6 +75,7 @@ import jax.numpy as jnp
 import jax.scipy.linalg as jsl
 import numpy as np
 
+from ._compile import jit
 from ._constants import (
     LUBRICATION_GAP_CUTOFF,
     LUBRICATION_TAPER_FRACTION,
@@ -82,11 +84,13 @@ from ._constants import (
     TWOBODY_LAM_MIN,
 )
 from ._mobility import (
-    assemble_pair_block,
+    FUNCTION_NAMES,
     grand_mobility,
     level_size,
     mobility_functions,
-    pair_tensors,
+    pair_frame_basis,
+    pair_rotation,
+    rotate_block,
     self_mobility_block,
 )
 from ._models import StokesDrag, StokesianDynamics, check_model
@@ -108,59 +112,96 @@ def _resistance_scalars(s, lam):
 # --------------------------------------------------------------------------------------
 
 
-def _dimensional(sc, a_1, a_2, level):
-    """Dimensional functions of sphere 1's rows: ("11", "12") dicts for pair_tensors."""
-    pi = jnp.pi
-    two = 2.0 * a_1
-    tot = a_1 + a_2
-    f11 = {"xa": 3 * pi * two * sc["X11A"], "ya": 3 * pi * two * sc["Y11A"]}
-    f12 = {"xa": 3 * pi * tot * sc["X12A"], "ya": 3 * pi * tot * sc["Y12A"]}
-    if level in ("FT", "FTS"):
-        for f, a, n in ((f11, two, "11"), (f12, tot, "12")):
-            f["yb"] = pi * a**2 * sc[f"Y{n}B"]
-            f["xc"] = pi * a**3 * sc[f"X{n}C"]
-            f["yc"] = pi * a**3 * sc[f"Y{n}C"]
-    if level == "FTS":
-        for f, a, n in ((f11, two, "11"), (f12, tot, "12")):
-            f["xg"] = pi * a**2 * sc[f"X{n}G"]
-            f["yg"] = pi * a**2 * sc[f"Y{n}G"]
-            f["yh"] = pi * a**3 * sc[f"Y{n}H"]
-            f["xm"] = (5.0 / 6.0) * pi * a**3 * sc[f"X{n}M"]
-            f["ym"] = (5.0 / 6.0) * pi * a**3 * sc[f"Y{n}M"]
-            f["zm"] = (5.0 / 6.0) * pi * a**3 * sc[f"Z{n}M"]
-    return f11, f12
-
+#: Per scalar function of ``_mobility.FUNCTION_NAMES``: the Jeffrey-Onishi scalar's letters
+#: (X11A is "X" + "11" + "A") and its dimensional factor c (a_a + a_b)^p (module docstring).
+_JO_FUNCTIONS = {
+    "xa": ("X", "A", 3.0 * math.pi, 1), "ya": ("Y", "A", 3.0 * math.pi, 1),
+    "yb": ("Y", "B", math.pi, 2),
+    "xc": ("X", "C", math.pi, 3), "yc": ("Y", "C", math.pi, 3),
+    "xg": ("X", "G", math.pi, 2), "yg": ("Y", "G", math.pi, 2),
+    "yh": ("Y", "H", math.pi, 3),
+    "xm": ("X", "M", 5.0 / 6.0 * math.pi, 3), "ym": ("Y", "M", 5.0 / 6.0 * math.pi, 3),
+    "zm": ("Z", "M", 5.0 / 6.0 * math.pi, 3),
+}  # fmt: skip
 
 #: The scalar functions of the blocks that are even in d (A, C, M).
-_EVEN_FUNCTIONS = {
-    "F": ("xa", "ya"),
-    "FT": ("xa", "ya", "xc", "yc"),
-    "FTS": ("xa", "ya", "xc", "yc", "xm", "ym", "zm"),
-}
+_EVEN_FUNCTIONS = ("xa", "ya", "xc", "yc", "xm", "ym", "zm")
 
 
-def _symmetric_two_by_two(b11, b12, b22):
-    return jnp.block([[b11, b12], [b12.T, b22]])
+def _dimensional(sc, a_1, a_2, level):
+    """Dimensional functions of sphere 1's rows, as ("11", "12") vectors over
+    ``FUNCTION_NAMES[level]``: the scalars times c (2 a_1)^p and c (a_1 + a_2)^p."""
+    names = FUNCTION_NAMES[level]
+    const = np.array([_JO_FUNCTIONS[n][2] for n in names])
+    power = np.array([_JO_FUNCTIONS[n][3] for n in names]) - 1
+
+    def scaled(pair, length):
+        letters = [_JO_FUNCTIONS[n] for n in names]
+        values = jnp.stack([sc[f"{x}{pair}{y}"] for x, y, _, _ in letters], axis=-1)
+        length = jnp.asarray(length)[..., None]
+        powers = jnp.concatenate([length, length * length, length * length * length], -1)
+        return values * (const * powers[..., power])
+
+    return scaled("11", 2.0 * a_1), scaled("12", a_1 + a_2)
 
 
-def _two_sphere_from_scalars(d, a_1, a_2, level, view_1, view_2):
-    """R2B_exact from the scalars of sphere 1's view (s = r/a_1, lam = a_2/a_1) and of
-    sphere 2's view (s = r/a_2, lam = a_1/a_2); see the module docstring."""
+@functools.cache
+def _pair_matrix_basis(level: str, exact: bool) -> np.ndarray:
+    """(4F or 2F, 2k, 2k) constants: the pair-frame two-sphere matrix as one linear map.
+
+    ``exact``: R2B_exact from the function vectors (f11, f12, f21, f22) (sphere 2's rows
+    with d = -e_z); else the off-diagonal blocks of M2B^inf from the (i <- j, j <- i)
+    mobility functions (the self blocks are added separately)."""
+    k = level_size(level)
+
+    def place(block, at):
+        out = np.zeros((block.shape[0], 2 * k, 2 * k))
+        i, j = at
+        out[:, i * k : (i + 1) * k, j * k : (j + 1) * k] = block
+        if i != j:
+            out[:, j * k : (j + 1) * k, i * k : (i + 1) * k] = block.transpose(0, 2, 1)
+        return out
+
+    if not exact:
+        cross = pair_frame_basis(level, 1, -1)
+        return np.concatenate([place(cross[0], (0, 1)), place(cross[1], (0, 1))])
+    same_1, cross, same_2 = (
+        pair_frame_basis(level, *signs) for signs in ((1, 1), (1, -1), (-1, -1))
+    )
+    return np.concatenate([
+        place(same_1[0] + same_1[1], (0, 0)), place(cross[0], (0, 1)),
+        place(cross[1], (0, 1)), place(same_2[0] + same_2[1], (1, 1)),
+    ])  # fmt: skip
+
+
+def _two_sphere_local(a_1, a_2, level, view_1, view_2):
+    """R2B_exact in the pair frame (d = e_z), (..., 2k, 2k), from the scalars of sphere 1's
+    view (s = r/a_1, lam = a_2/a_1) and of sphere 2's view (s = r/a_2, lam = a_1/a_2); see
+    the module docstring. Sphere 2's rows are built with -d (d = -e_z)."""
     f11, f12 = _dimensional(view_1, a_1, a_2, level)
     f22, f21 = _dimensional(view_2, a_2, a_1, level)
     # A^(12), C^(12), M^(12) are even in d and equal A^(21), ... in exact arithmetic; the
     # mean of both views makes the matrix exactly invariant under relabelling the spheres
     # (the table's interpolation error is not symmetric).
-    for name in _EVEN_FUNCTIONS[level]:
-        f12[name] = f21[name] = 0.5 * (f12[name] + f21[name])
-    t11 = pair_tensors(d, f11, level)
-    t12 = pair_tensors(d, f12, level)
-    t22 = pair_tensors(-d, f22, level)
-    t21 = pair_tensors(-d, f21, level)
-    return _symmetric_two_by_two(
-        assemble_pair_block(t11, t11, level),
-        assemble_pair_block(t12, t21, level),
-        assemble_pair_block(t22, t22, level),
+    even = np.array([n in _EVEN_FUNCTIONS for n in FUNCTION_NAMES[level]])
+    mean = 0.5 * (f12 + f21)
+    f12, f21 = jnp.where(even, mean, f12), jnp.where(even, mean, f21)
+    f = jnp.concatenate([f11, f12, f21, f22], axis=-1)
+    return jnp.einsum("...n,nab->...ab", f, jnp.asarray(_pair_matrix_basis(level, True), f.dtype))
+
+
+def _two_sphere_mobility_local(r, a_1, a_2, level):
+    """M2B^inf in the pair frame (d = e_z), (..., 2k, 2k), for distances r (...)."""
+    names = FUNCTION_NAMES[level]
+    f_12, f_21 = mobility_functions(r, a_1, a_2, level), mobility_functions(r, a_2, a_1, level)
+    f = jnp.stack([g[n] for g in (f_12, f_21) for n in names], axis=-1)
+    basis = jnp.asarray(_pair_matrix_basis(level, False), f.dtype)
+    out = jnp.einsum("...n,nab->...ab", f, basis)
+    k = level_size(level)
+    shape = jnp.shape(r)
+    out = out.at[..., :k, :k].add(jnp.broadcast_to(self_mobility_block(a_1, level), shape + (k, k)))
+    return out.at[..., k:, k:].add(
+        jnp.broadcast_to(self_mobility_block(a_2, level), shape + (k, k))
     )
 
 
@@ -197,23 +238,20 @@ def two_sphere_resistance(r, d, a_1, a_2, level: str, scalars=None):
     view_1, view_2 = _both_views(r, jnp.asarray(a_1), jnp.asarray(a_2), scalars)
     view_1 = {k: v[0] for k, v in view_1.items()}
     view_2 = {k: v[0] for k, v in view_2.items()}
-    return _two_sphere_from_scalars(jnp.asarray(d), a_1, a_2, level, view_1, view_2)
+    local = _two_sphere_local(a_1, a_2, level, view_1, view_2)
+    return rotate_block(pair_rotation(jnp.asarray(d), level), local)
 
 
 def two_sphere_mobility(r, d, a_1, a_2, level: str):
     """Far-field mobility M2B^inf of a lone pair, (2k, 2k) (``_mobility`` forms)."""
-    row = pair_tensors(d, mobility_functions(r, a_1, a_2, level), level)
-    rev = pair_tensors(-d, mobility_functions(r, a_2, a_1, level), level)
-    return _symmetric_two_by_two(
-        self_mobility_block(a_1, level),
-        assemble_pair_block(row, rev, level),
-        self_mobility_block(a_2, level),
-    )
+    local = _two_sphere_mobility_local(r, a_1, a_2, level)
+    return rotate_block(pair_rotation(jnp.asarray(d), level), local)
 
 
 def _spd_inverse(matrix):
+    """Inverse of symmetric positive-definite matrices (..., n, n), by Cholesky."""
     chol = jnp.linalg.cholesky(matrix)
-    eye = jnp.eye(matrix.shape[-1], dtype=matrix.dtype)
+    eye = jnp.broadcast_to(jnp.eye(matrix.shape[-1], dtype=matrix.dtype), matrix.shape)
     return jsl.cho_solve((chol, True), eye)
 
 
@@ -226,14 +264,16 @@ def switch_weight(s, lubrication_range):
 
 
 def _pair_geometry(x_i, x_j, a_i, a_j, lubrication_range, gap_cutoff=LUBRICATION_GAP_CUTOFF):
-    """Per pair: unit vector d (i -> j), switch weight, the distance for R2B_exact (gap
-    clamped at ``gap_cutoff``) and for R2B_inf (true distance); out-of-range pairs are
-    evaluated at the range edge (finite everything, zero weight and gradient)."""
+    """Per pair (leading axes of x_i, x_j): unit vector d (i -> j), switch weight, the
+    distance for R2B_exact (gap clamped at ``gap_cutoff``) and for R2B_inf (true
+    distance); out-of-range pairs are evaluated at the range edge (finite everything, zero
+    weight and gradient)."""
     delta = x_j - x_i
-    r2 = jnp.sum(delta * delta)
+    r2 = jnp.sum(delta * delta, axis=-1)
     positive = r2 > 0.0
     r = jnp.sqrt(jnp.where(positive, r2, 1.0))
-    d = jnp.where(positive, delta, jnp.array([1.0, 0.0, 0.0], delta.dtype)) / r
+    d = jnp.where(positive[..., None], delta, jnp.array([1.0, 0.0, 0.0], delta.dtype))
+    d = d / r[..., None]
     mean = 0.5 * (a_i + a_j)
     s = r / mean
     weight = switch_weight(s, lubrication_range)
@@ -268,20 +308,15 @@ def lubrication_pairs(x_i, x_j, a_i, a_j, model, *, scalars=None):
     if not model.lubrication or p == 0:
         return jnp.zeros((p, 2 * k, 2 * k), dtype=x_i.dtype)
     level = model.level
-    geometry = functools.partial(_pair_geometry, lubrication_range=model.lubrication_range,
-                                 gap_cutoff=model.lubrication_cutoff)  # fmt: skip
-    axes = (0, 0, 0 if a_i.ndim else None, 0 if a_j.ndim else None)
-    d, weight, r_exact, r_inf = jax.vmap(geometry, in_axes=axes)(x_i, x_j, a_i, a_j)
-    view_1, view_2 = _both_views(r_exact, a_i, a_j, scalars)
-
-    def correction(d, weight, r_inf, a_i, a_j, view_1, view_2):
-        exact = _two_sphere_from_scalars(d, a_i, a_j, level, view_1, view_2)
-        far = _spd_inverse(two_sphere_mobility(r_inf, d, a_i, a_j, level))
-        return weight * (exact - far)
-
-    return jax.vmap(correction, in_axes=(0, 0, 0) + axes[2:] + (0, 0))(
-        d, weight, r_inf, a_i, a_j, view_1, view_2
+    d, weight, r_exact, r_inf = _pair_geometry(
+        x_i, x_j, a_i, a_j, model.lubrication_range, model.lubrication_cutoff
     )
+    view_1, view_2 = _both_views(r_exact, a_i, a_j, scalars)
+    # Built in the pair frame, where it depends on the distance and radii only, and rotated
+    # once per pair; every step broadcasts over the pairs (no vmap: cheaper to trace).
+    exact = _two_sphere_local(a_i, a_j, level, view_1, view_2)
+    far = _spd_inverse(_two_sphere_mobility_local(r_inf, a_i, a_j, level))
+    return weight[:, None, None] * rotate_block(pair_rotation(d, level), exact - far)
 
 
 def lubrication_pair(x_i, x_j, a_i, a_j, model, *, scalars=None):
@@ -451,7 +486,7 @@ def _drag(radius, level):
     return (eye[:, None, :, None] * blocks[:, :, None, :]).reshape(n * k, n * k)
 
 
-@functools.partial(jax.jit, static_argnames=("model", "scalars", "fu_only"))
+@jit(what="the resistance matrix")  # model, scalars and fu_only are static
 def _resistance_impl(position, radius, pairs, model, scalars, fu_only):
     n = position.shape[0]
     # A scalar radius is known to be monodisperse: the scalar table's lam = 1 fast path.

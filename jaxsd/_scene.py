@@ -8,7 +8,10 @@ sphere is static (part of the PyTree structure), its parameters are leaves.
 
 Validation (shapes, finite values, radius > 0, a sphere given twice, initial overlap beyond
 ``OVERLAP_TOLERANCE``) runs on construction when the values are concrete and is skipped
-under tracing (``jit``/``vmap`` of a function that builds a scene).
+under tracing (``jit``/``vmap`` of a function that builds a scene; ``simulate`` then ends a
+run whose start overlaps or is not finite at t0 with that result code). Size ratios depend
+on the model (only lubrication reads the two-sphere table's [0.1, 10]), so they are checked
+where the model is known: :func:`check_size_ratios`, called by ``simulate`` and scene files.
 """
 
 from __future__ import annotations
@@ -24,7 +27,14 @@ from jaxtyping import Array
 
 from ._constants import OVERLAP_TOLERANCE
 
-__all__ = ["Scene", "PrescribedMotion", "Oscillation", "surface_gap", "check_scene_argument"]
+__all__ = [
+    "Scene",
+    "PrescribedMotion",
+    "Oscillation",
+    "surface_gap",
+    "check_scene_argument",
+    "check_size_ratios",
+]
 
 
 def surface_gap(distance, radius_i, radius_j):
@@ -81,8 +91,17 @@ class Oscillation(PrescribedMotion):
         axis = jnp.asarray(axis, dtype=float)
         if axis.shape != (3,):
             raise ValueError(f"Oscillation axis must have shape (3,), got {axis.shape}")
-        self.axis = axis / jnp.linalg.norm(axis)
         self.phase = jnp.asarray(phase, dtype=float)
+        values = dict(amplitude=self.amplitude, frequency=self.frequency, phase=self.phase,
+                      axis=axis)  # fmt: skip
+        if _is_concrete(*values.values()):  # traced parameters (a sweep) are not checked
+            for name, value in values.items():
+                if not np.all(np.isfinite(np.asarray(value))):
+                    raise ValueError(f"Oscillation {name} must be finite, got "
+                                     f"{np.asarray(value).tolist()}")  # fmt: skip
+            if not np.any(np.asarray(axis) != 0.0):
+                raise ValueError("Oscillation axis must be a non-zero vector, got [0, 0, 0]")
+        self.axis = axis / jnp.linalg.norm(axis)
 
     def displacement(self, t) -> Array:
         angle = 2.0 * math.pi * self.frequency * t + self.phase
@@ -327,13 +346,44 @@ def _warn_if_float32(dtype) -> None:
         warnings.warn(FLOAT32_WARNING, UserWarning, stacklevel=4)
 
 
-def check_scene_argument(scene, caller: str, contact=None) -> None:
+def check_size_ratios(scene, model, caller: str) -> None:
+    """Lubricated models read the two-sphere table, which covers size ratios in
+    [TWOBODY_LAM_MIN, TWOBODY_LAM_MAX] = [0.1, 10] only (beyond it the table would be
+    clipped: a silently wrong resistance). A ValueError naming the two spheres, before
+    compilation, as ``resistance_matrix`` does for the same radii; models without
+    lubrication take any ratio. Skipped for traced radii."""
+    from ._constants import TWOBODY_LAM_MAX, TWOBODY_LAM_MIN
+
+    if not getattr(model, "lubrication", False) or not _is_concrete(scene.radius):
+        return
+    radius = np.asarray(scene.radius)
+    if radius.size < 2 or not np.all(np.isfinite(radius)) or np.any(radius <= 0.0):
+        return
+    limit = min(TWOBODY_LAM_MAX, 1.0 / TWOBODY_LAM_MIN)
+    big, small = int(np.argmax(radius)), int(np.argmin(radius))
+    ratio = float(radius[big] / radius[small])
+    if ratio > limit * (1 + 1e-9):
+        n = scene.n_mobile
+        name = lambda i: f"mobile sphere {i}" if i < n else f"fixed sphere {i - n}"  # noqa: E731
+        raise ValueError(
+            f"{caller}: size ratio {ratio:.4g} ({name(big)}, radius {radius[big]:g}, to "
+            f"{name(small)}, radius {radius[small]:g}) exceeds {limit:g}, the range of the "
+            "two-sphere lubrication table; models without lubrication "
+            "(StokesianDynamics(lubrication=False), RotnePragerYamakawa(), StokesDrag()) "
+            "take any ratio"
+        )
+
+
+def check_scene_argument(scene, caller: str, contact=None, model=None) -> None:
     """Checks of the ``scene`` argument of ``velocities`` / ``simulate`` before tracing:
-    its type, and a warning when nothing drives the flow (zero ambient flow, no external
+    its type, the size ratios for a lubricated ``model`` (:func:`check_size_ratios`; when
+    given), and a warning when nothing drives the flow (zero ambient flow, no external
     force or torque, no prescribed bed motion, no contact model): every velocity is then
     zero. Skipped for traced scenes."""
     if not isinstance(scene, Scene):
         raise TypeError(f"{caller}: scene must be a jaxsd.Scene, got {type(scene).__name__}")
+    if model is not None:
+        check_size_ratios(scene, model, caller)
     leaves = (scene.flow, scene.external_force, scene.external_torque)
     if contact is not None or scene.motions or not _is_concrete(*leaves):
         return

@@ -341,6 +341,30 @@ def _model(r: _Reader, data: dict):
         r.fail("model", key, str(error).splitlines()[0])
 
 
+def _size_ratios(r: _Reader, data: dict, scene, model) -> None:
+    """A lubricated model takes size ratios within the two-sphere table only (as
+    :func:`jaxsd.simulate` checks): the error names the radius key."""
+    from ._scene import check_size_ratios
+
+    try:
+        check_size_ratios(scene, model, "[model] with lubrication")
+    except ValueError as error:
+        t = data.get("scene", {})
+        radius = np.asarray(scene.radius)
+        extremes = {int(np.argmax(radius)), int(np.argmin(radius))}
+        key = "radius"
+        if any(i >= scene.n_mobile for i in extremes) and "fixed_radius" in t:
+            key = "fixed_radius"
+        elif "mobile_radius" in t:
+            key = "mobile_radius"
+        r.fail(
+            "scene",
+            key,
+            str(error).split(": ", 1)[1] + " ([model] lubrication = false, "
+            "or kind = 'rpy' or 'stokes_drag')",
+        )
+
+
 def _constraint(r: _Reader, data: dict):
     from ._constraint import DirectElimination, GluingForces
 
@@ -372,8 +396,11 @@ def _constraint(r: _Reader, data: dict):
     return GluingForces(**kwargs)
 
 
-def _solver(r: _Reader, data: dict) -> dict:
+def _solver(r: _Reader, data: dict, scene, model, constraint) -> dict:
     import diffrax
+
+    from ._constraint import GluingForces, sizes
+    from ._dynamics import check_run_memory, run_memory
 
     t = r.table(data, "solver", _TABLES["solver"], required=True)
     if "t1" not in t:
@@ -381,16 +408,31 @@ def _solver(r: _Reader, data: dict) -> dict:
                line_key=("solver", None))  # fmt: skip
     t1 = r.number("solver", "t1", t["t1"], positive=True)
     n_save = r.integer("solver", "n_save", t.get("n_save", DEFAULT_N_SAVE), minimum=2)
+    max_steps = r.integer("solver", "max_steps", t.get("max_steps", 4096), minimum=1)
+    save_velocities = r.boolean("solver", "save_velocities", t.get("save_velocities", False))
+    # Before the save times are allocated: a huge n_save or max_steps is a one-line error
+    # here (also under --check), not an out-of-memory failure in NumPy or XLA.
+    counts = (scene.n_mobile, scene.n_fixed, n_save, max_steps)
+    extra = dict(
+        save_velocities=save_velocities,
+        gluing_q=sizes(model)[1] if isinstance(constraint, GluingForces) else 0,
+    )
+    try:
+        check_run_memory("run", *counts, **extra)
+    except ValueError as error:
+        steps, saves = run_memory(*counts, **extra)
+        key = "n_save" if saves > steps else "max_steps"
+        r.fail("solver", key, str(error).split(": ", 1)[1].replace(", or pass dense=False", ""))
     options = dict(
         t1=t1,
         ts=np.linspace(0.0, t1, n_save),
         rtol=r.number("solver", "rtol", t.get("rtol", 1e-6), positive=True),
         atol=r.number("solver", "atol", t.get("atol", 1e-8), positive=True),
-        max_steps=r.integer("solver", "max_steps", t.get("max_steps", 4096), minimum=1),
+        max_steps=max_steps,
         on_overlap=r.choice(
             "solver", "on_overlap", t.get("on_overlap", "stop"), ("stop", "continue")
         ),  # fmt: skip
-        save_velocities=r.boolean("solver", "save_velocities", t.get("save_velocities", False)),
+        save_velocities=save_velocities,
     )
     method = r.choice("solver", "method", t.get("method", "tsit5"), _SOLVERS)
     options["solver"] = {"tsit5": diffrax.Tsit5, "dopri5": diffrax.Dopri5,
@@ -478,8 +520,9 @@ def parse_scene_file(text: str, name: str = "<scene file>", *, path: Path | None
                line_key=(None, "description"))  # fmt: skip
     scene = _scene(r, data)
     model = _model(r, data)
+    _size_ratios(r, data, scene, model)
     constraint = _constraint(r, data)
-    options = _solver(r, data)
+    options = _solver(r, data, scene, model, constraint)
     stop, stop_names = _stops(r, data, scene.n_mobile)
     return SceneFile(path=path, description=description, scene=scene, model=model,
                      constraint=constraint, stop=stop, stop_names=stop_names,

@@ -2,6 +2,9 @@
 
 A stop condition is an ``eqx.Module`` that gives diffrax a condition function of the state;
 its numbers (plane position, box, thresholds) are arrays, so changing them does not recompile.
+Concrete numbers are checked on construction (finite; a box with lower < upper; positive
+speed and duration thresholds), traced ones (a sweep) are not; :func:`jaxsd.simulate`
+checks a ``sphere`` index against the scene.
 Continuous conditions are root-found on the solver's dense interpolant, so a run stopped by
 :class:`CrossPlane` ends exactly (to the root finder's tolerance) on the plane.
 """
@@ -13,6 +16,7 @@ from typing import Any
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 import optimistix as optx
 from jaxtyping import Array
 
@@ -63,6 +67,33 @@ def _select(position: Array, sphere: int | None) -> Array:
     return position if sphere is None else position[sphere : sphere + 1]
 
 
+def _concrete(*values) -> bool:
+    return not any(isinstance(v, jax.core.Tracer) for v in jax.tree_util.tree_leaves(values))
+
+
+def _check_sphere(name: str, sphere) -> None:
+    """``sphere`` is None or a mobile sphere index (checked against the scene by simulate)."""
+    if sphere is None:
+        return
+    if isinstance(sphere, bool) or not isinstance(sphere, (int, np.integer)) or sphere < 0:
+        raise ValueError(f"{name} sphere must be None or a non-negative int (a mobile sphere "
+                         f"index), got {sphere!r}")  # fmt: skip
+
+
+def _check_scalar(name: str, value: Array, *, positive: bool = False) -> None:
+    """A threshold is a scalar and, when concrete (not a traced sweep value), finite (and
+    > 0 for ``positive``): a NaN or a negative one would never fire."""
+    if jnp.ndim(value) != 0:
+        raise ValueError(f"{name} must be a scalar, got shape {jnp.shape(value)}")
+    if not _concrete(value):
+        return
+    number = float(value)
+    if not np.isfinite(number):
+        raise ValueError(f"{name} must be finite, got {number}")
+    if positive and not number > 0.0:
+        raise ValueError(f"{name} must be > 0, got {number:g}")
+
+
 class CrossPlane(StopCondition):
     """Stop when a mobile sphere's centre crosses the plane ``x_axis = x``.
 
@@ -87,6 +118,8 @@ class CrossPlane(StopCondition):
             raise ValueError("CrossPlane(direction=0) needs a sphere index")
         if self.axis not in (0, 1, 2):
             raise ValueError(f"CrossPlane axis must be 0, 1 or 2, got {self.axis}")
+        _check_sphere("CrossPlane", self.sphere)
+        _check_scalar("CrossPlane x", self.x)
 
     def cond_fn(self, embed):
         def fn(t, y, args, **kwargs):
@@ -117,6 +150,17 @@ class LeaveBox(StopCondition):
         self.upper = jnp.asarray(upper, dtype=float)
         if self.lower.shape != (3,) or self.upper.shape != (3,):
             raise ValueError("LeaveBox lower and upper must have shape (3,)")
+        _check_sphere("LeaveBox", sphere)
+        if _concrete(self.lower, self.upper):
+            lower, upper = np.asarray(self.lower), np.asarray(self.upper)
+            if np.any(np.isnan(lower)) or np.any(np.isnan(upper)):
+                raise ValueError(f"LeaveBox lower and upper must not be NaN (+-inf for an "
+                                 f"open side), got {lower.tolist()}, {upper.tolist()}")  # fmt: skip
+            if np.any(lower >= upper):
+                axis = int(np.argmax(lower >= upper))
+                raise ValueError(f"LeaveBox needs lower < upper in every coordinate; "
+                                 f"coordinate {axis} has lower {lower[axis]:g} >= upper "
+                                 f"{upper[axis]:g}")  # fmt: skip
         self.sphere = sphere
 
     def cond_fn(self, embed):
@@ -151,6 +195,11 @@ class Trapped(StopCondition):
     speed: Array = eqx.field(converter=_as_float)
     duration: Array = eqx.field(converter=_as_float)
     sphere: int | None = eqx.field(static=True, default=None)
+
+    def __check_init__(self):
+        _check_sphere("Trapped", self.sphere)
+        _check_scalar("Trapped speed", self.speed, positive=True)
+        _check_scalar("Trapped duration", self.duration, positive=True)
 
     def is_slow(self, velocity: Array) -> Array:
         return jnp.max(jnp.linalg.norm(_select(velocity, self.sphere), axis=-1)) < self.speed

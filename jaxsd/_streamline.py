@@ -62,6 +62,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from ._compile import jit
 from ._dynamics import simulate
 from ._stops import CrossPlane, Result
 
@@ -135,7 +136,7 @@ def _tangential_velocity(scene, centre_position, psi, gap, model, constraint, ca
     return jnp.dot(u, e_psi)
 
 
-@eqx.filter_jit
+@jit
 def _stagnation_newton(scene, centre_position, psi0, gap, model, constraint, iterations):
     cache = constraint.prepare(scene, model)
 
@@ -222,7 +223,7 @@ def _end_angle(problem, d, T, rtol, atol, model, constraint, max_steps):
     return polar_angle(trajectory.position[-1, 0], problem.centre), trajectory.result
 
 
-@eqx.filter_jit
+@jit
 def _angle_and_slope(problem, d, T, rtol, atol, model, constraint, max_steps):
     """psi(d, T) and dpsi/dd by one forward-mode (jvp) solve."""
 
@@ -241,7 +242,7 @@ def _default_psi_s(problem, model, constraint, psi_s):
                             constraint=constraint)[0]  # fmt: skip
 
 
-@eqx.filter_jit
+@jit
 def _label(problem, d, t1, rtol, atol, model, constraint, max_steps, psi_s):
     """Channel label (+1 A / -1 B) of the run stopped at the centre sphere's plane; if it
     ended before (still lingering at t1, or an overlap stop), the side of the stagnation

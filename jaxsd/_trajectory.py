@@ -30,6 +30,15 @@ class Trajectory(eqx.Module):
         gluing_force, gluing_torque: (T, n_fixed, 3) at ``ts`` if ``save_velocities``.
         iterations, residual: (T,) gluing-optimiser updates and residual at ``ts``.
         min_gap: smallest surface gap with a mobile sphere over the accepted steps.
+        time_below_cutoff: time the run spent with that smallest gap below the model's
+            ``lubrication_cutoff`` (default ``LUBRICATION_GAP_CUTOFF`` = 1e-5, also used for
+            the models without lubrication), i.e. sliding at the clamped contact; from the
+            per-step gaps already saved for ``min_gap``, joined linearly in time between
+            steps (one pass over them, no extra solve). A diagnostic for derivatives: 0
+            means the run stayed where the model is smooth; > 0 means the motion went
+            through the clamp, where the velocity has a kink, so derivatives of the
+            trajectory (jax.grad, jax.jacfwd) are those of the clamped model and need care
+            (``docs/gradients.md``). Not differentiated (stop_gradient).
         overlap_steps: accepted steps that ended with an overlap (gap < 0, tolerated up to
             ``OVERLAP_TOLERANCE``); overlap_steps_beyond_tolerance: those beyond it (only
             with ``on_overlap="continue"``); max_overlap: largest overlap (0 if none).
@@ -51,6 +60,7 @@ class Trajectory(eqx.Module):
     iterations: Array | None
     residual: Array | None
     min_gap: Array
+    time_below_cutoff: Array
     overlap_steps: Array
     overlap_steps_beyond_tolerance: Array
     max_overlap: Array
@@ -90,6 +100,19 @@ def _result_code(sol):
     return code, event
 
 
+def _time_below(step_ts, step_gap, cutoff):
+    """Time with the gap below ``cutoff``: the gaps at consecutive accepted steps joined
+    linearly in time (an interval with one end below counts the fraction below)."""
+    ok = jnp.isfinite(step_ts[1:]) & jnp.isfinite(step_ts[:-1])
+    dt = jnp.where(ok, step_ts[1:] - jnp.where(ok, step_ts[:-1], 0.0), 0.0)
+    g0, g1 = step_gap[:-1], step_gap[1:]
+    lo, hi = jnp.minimum(g0, g1), jnp.maximum(g0, g1)
+    crossing = (lo < cutoff) & (hi >= cutoff)
+    fraction = jnp.where(lo >= cutoff, 0.0, 1.0)
+    fraction = jnp.where(crossing, (cutoff - lo) / jnp.where(crossing, hi - lo, 1.0), fraction)
+    return jax.lax.stop_gradient(jnp.sum(jnp.where(ok, dt * fraction, 0.0)))
+
+
 def _trajectory(scene, cache, sol, config, guess0) -> Trajectory:
     ts, ys = sol.ts[0], sol.ys[0]
     step_ts, step_gap = sol.ts[1], sol.ys[1]
@@ -104,6 +127,7 @@ def _trajectory(scene, cache, sol, config, guess0) -> Trajectory:
         ts=ts, position=position, result=code, event=event,
         t_end=jnp.max(jnp.where(jnp.isfinite(step_ts), step_ts, -jnp.inf)),
         min_gap=jnp.min(finite_gap),
+        time_below_cutoff=_time_below(step_ts, finite_gap, config.model.lubrication_cutoff),
         overlap_steps=jnp.sum(finite_gap < 0.0),
         overlap_steps_beyond_tolerance=jnp.sum(finite_gap < -OVERLAP_TOLERANCE),
         max_overlap=jnp.maximum(0.0, -jnp.min(finite_gap)),

@@ -2,12 +2,15 @@
 
 from __future__ import annotations
 
+import collections
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
+from ._compile import jit
 from ._constraint import AbstractConstraint, DirectElimination, sizes
 from ._models import StokesianDynamics, check_model
 from ._scene import check_scene_argument, surface_gap
@@ -113,7 +116,7 @@ def velocities(
     constraint = DirectElimination() if constraint is None else constraint
     check_model(model)
     check_contact(contact)
-    check_scene_argument(scene, "velocities", contact)
+    check_scene_argument(scene, "velocities", contact, model)
     if not isinstance(constraint, AbstractConstraint):
         raise TypeError(
             "velocities: constraint must be DirectElimination(), GluingForces(...) or "
@@ -122,8 +125,55 @@ def velocities(
     if contact is not None:
         constraint = WithContact(constraint, contact)
     guess = None if guess is None else jnp.asarray(guess, dtype=float)
-    out = _velocities(scene, model, constraint, jnp.asarray(t, dtype=float), guess)
-    return _check_finite(out)
+    t = jnp.asarray(t, dtype=float)
+    cache = _prepared_bed(scene, model, constraint)
+    if cache is _UNCACHED:  # a traced scene: prepared inside the caller's trace
+        out, bad = _velocities(scene, model, constraint, t, guess)
+    else:
+        out, bad = _velocities_prepared(scene, cache, model, constraint, t, guess)
+    if isinstance(bad, jax.core.Tracer):
+        return eqx.error_if(out, bad, _NON_FINITE)
+    if bool(bad):
+        raise ValueError(_NON_FINITE)
+    return out
+
+
+#: Prepared beds (``constraint.prepare``: the static bed's factorisation) of recent concrete
+#: scenes, so that repeated calls on one bed (a loop over mobile positions) pay only the
+#: per-evaluation solve. Keyed by the bed's values, not the Scene object, since a loop
+#: usually builds a new Scene per call.
+_PREPARED: collections.OrderedDict = collections.OrderedDict()
+_PREPARED_SIZE = 8
+_UNCACHED = object()
+
+
+def _prepared_bed(scene, model, constraint):
+    """``constraint.prepare(scene, model)`` for a concrete scene, from the cache when the
+    same bed, model and constraint were prepared before; ``_UNCACHED`` for a traced scene
+    or strategies that cannot be hashed (array-valued options)."""
+    from ._scene import _is_concrete
+
+    leaves = (scene.fixed, scene.radius, scene.flow, scene.motions)
+    if not _is_concrete(*leaves, model, constraint):
+        return _UNCACHED
+    arrays = [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(leaves)]
+    key = (
+        model, constraint, scene.uniform_radius, scene.n_mobile,
+        jax.tree_util.tree_structure(scene.motions),
+        tuple((a.shape, a.dtype.str, a.tobytes()) for a in arrays),
+    )  # fmt: skip
+    try:
+        cache = _PREPARED.get(key)
+    except TypeError:  # an unhashable option (e.g. GluingForces' tolerance array)
+        return _UNCACHED
+    if cache is None:
+        cache = _prepare(scene, model, constraint)
+        _PREPARED[key] = cache
+        while len(_PREPARED) > _PREPARED_SIZE:
+            _PREPARED.popitem(last=False)
+    else:
+        _PREPARED.move_to_end(key)
+    return cache
 
 
 _NON_FINITE = (
@@ -134,20 +184,29 @@ _NON_FINITE = (
 )
 
 
-def _check_finite(out: Velocities) -> Velocities:
-    bad = jnp.logical_not(
+def _non_finite(out: Velocities):
+    return jnp.logical_not(
         jnp.all(jnp.isfinite(out.velocity)) & jnp.all(jnp.isfinite(out.angular_velocity))
     )
-    if not isinstance(bad, jax.core.Tracer):
-        if bool(bad):
-            raise ValueError(_NON_FINITE)
-        return out
-    return eqx.error_if(out, bad, _NON_FINITE)
 
 
-@eqx.filter_jit
-def _velocities(scene, model, constraint, t, guess) -> Velocities:
-    # Compiled once per (model, constraint, shapes); t and guess are traced.
+@jit(what="the bed factorisation")
+def _prepare(scene, model, constraint):
+    return constraint.prepare(scene, model)
+
+
+@jit(what="the velocity solve")
+def _velocities_prepared(scene, cache, model, constraint, t, guess):
+    # Compiled once per (model, constraint, shapes); the bed's preparation, t and guess are
+    # arguments. The finiteness flag is computed here, so that the caller needs one sync.
+    solution = constraint.solve(cache, scene, scene.mobile, t, model, guess)
+    out = from_solution(scene, scene.mobile, t, solution, model)
+    return out, _non_finite(out)
+
+
+@jit(what="the velocity solve")
+def _velocities(scene, model, constraint, t, guess):
     cache = constraint.prepare(scene, model)
     solution = constraint.solve(cache, scene, scene.mobile, t, model, guess)
-    return from_solution(scene, scene.mobile, t, solution, model)
+    out = from_solution(scene, scene.mobile, t, solution, model)
+    return out, _non_finite(out)

@@ -5,15 +5,24 @@ sphere(s) at the start SPEC section 6 gives, moved by the keyword offsets. All s
 radius 1 (a unit of length) and the ambient flow is (1, 0, 0). Coordinates are restated in
 each docstring; the geometry alone (no Scene) is available from the ``*_bed`` functions so
 that sweeps can build their own starting positions.
+
+Every argument may be traced (``jax.grad``, ``jax.jacfwd``, ``jax.vmap``, ``jax.jit`` of a
+function that builds a scene: ``jax.grad(lambda d: simulate(two_d_11(4.5, 0.0, d),
+t1=60.0).position[-1, 0, 1])``; see ``docs/gradients.md``). Concrete arguments build the
+scene with NumPy, as before, and are checked at once (a spacing ``a <= 2``, a trap spacing
+``r`` out of range); traced ones are built with ``jax.numpy`` and, like
+:class:`jaxsd.Scene`'s own validation, skip those checks (their values are not known
+before run time).
 """
 
 from __future__ import annotations
 
 import math
 
+import jax.numpy as jnp
 import numpy as np
 
-from ._scene import Scene
+from ._scene import Scene, _is_concrete
 
 __all__ = [
     "single_sphere",
@@ -34,10 +43,33 @@ __all__ = [
 TRAP_START_GAP = 1e-2
 
 
+def _xp(*values):
+    """NumPy for concrete values (the scenes exactly as before), jax.numpy for traced ones."""
+    return np if _is_concrete(values) else jnp
+
+
+def _array(rows):
+    """``np.array(rows)``, or ``jnp.asarray(rows, float)`` when an entry is traced."""
+    return np.array(rows) if _is_concrete(rows) else jnp.asarray(rows, dtype=float)
+
+
+def _sin(x):
+    return math.sin(x) if _is_concrete(x) else jnp.sin(x)
+
+
+def _cos(x):
+    return math.cos(x) if _is_concrete(x) else jnp.cos(x)
+
+
+def _sqrt(x):
+    return math.sqrt(x) if _is_concrete(x) else jnp.sqrt(x)
+
+
 def _scene(mobile, fixed, flow=(1.0, 0.0, 0.0)) -> Scene:
+    xp = _xp(mobile, fixed)
     return Scene(
-        mobile=np.asarray(mobile, dtype=float).reshape(-1, 3),
-        fixed=np.asarray(fixed, dtype=float).reshape(-1, 3),
+        mobile=xp.asarray(mobile, dtype=float).reshape(-1, 3),
+        fixed=xp.asarray(fixed, dtype=float).reshape(-1, 3),
         radius=1.0,
         flow=flow,
     )
@@ -66,8 +98,12 @@ def two_d_11_bed(a: float, b: float) -> tuple[np.ndarray, np.ndarray]:
     y_c = 1.5 * a
     outer = [[x, y, 0.0] for x in (0.0, 2.0 * a) for y in (0.0, a, 2.0 * a, 3.0 * a)]
     middle = [[a, y_c + b + k * a, 0.0] for k in (-1, 0, 1)]
-    fixed = np.array(outer[:4] + middle + outer[4:])
-    return fixed, np.array([a, y_c + b, 0.0])
+    fixed = _array(outer[:4] + middle + outer[4:])  # the centre sphere is row _CENTRE_ROW
+    return fixed, _array([a, y_c + b, 0.0])
+
+
+#: Row of :func:`two_d_11_bed`'s centre sphere in its ``fixed`` array.
+_CENTRE_ROW = 5
 
 
 def two_d_11(a: float, b: float, d: float = 0.0) -> Scene:
@@ -101,8 +137,8 @@ def three_d_13_bed(a: float, b: float) -> tuple[np.ndarray, np.ndarray]:
     angles = np.deg2rad(np.arange(0, 360, 60))
     ring = [[h, a * math.cos(t), b + a * math.sin(t)] for t in angles]
     centre = [h, 0.0, b]
-    fixed = np.array(layer1 + [centre] + ring + layer3)
-    return fixed, np.array(centre)
+    fixed = _array(layer1 + [centre] + ring + layer3)
+    return fixed, _array(centre)
 
 
 def _triangle_vertices(side: float) -> list[tuple[float, float]]:
@@ -130,8 +166,8 @@ def three_d_13_channel_areas(a: float, b: float) -> dict[str, float]:
     area, is that channel's FCA. Channels are named by the direction of their gap:
     "30", "150" and "C" (270 degrees). FCA_C = 1/3 + 2b/(sqrt(3) a).
     """
-    top, left, right = (np.array(v) for v in _triangle_vertices(a))
-    p = np.array([0.0, b])
+    top, left, right = (_array(v) for v in _triangle_vertices(a))
+    p = _array([0.0, b])
 
     def area(u, v, w):
         return 0.5 * abs((v[0] - u[0]) * (w[1] - u[1]) - (w[0] - u[0]) * (v[1] - u[1]))
@@ -149,22 +185,26 @@ def trap_2d_bed(r: float, theta: float) -> np.ndarray:
 
     SPEC E5(i). Their centres are a distance r apart; r < 4 so that a sphere can be held.
     """
-    if not 2.0 <= r < 4.0:
+    if _is_concrete(r) and not 2.0 <= r < 4.0:
         raise ValueError(f"trap spacing r must satisfy 2 <= r < 4 (radius 1), got r={r}")
-    half = 0.5 * r * np.array([math.sin(theta), math.cos(theta), 0.0])
-    return np.stack([half, -half])
+    half = 0.5 * r * _array([_sin(theta), _cos(theta), 0.0])
+    return _xp(half).stack([half, -half])
 
 
 def _trapped_start(fixed_pair: np.ndarray, gap: float) -> np.ndarray:
     """Centre of a sphere upstream of a two-sphere trap at surface gap ``gap`` from both:
     on the perpendicular bisector of the pair, on the upstream (-x) side."""
+    xp = _xp(fixed_pair, gap)
     mid = fixed_pair.mean(axis=0)
     axis = fixed_pair[0] - fixed_pair[1]
-    half = 0.5 * np.linalg.norm(axis)
-    normal = np.array([-axis[1], axis[0], 0.0]) / (2.0 * half)
-    if normal[0] > 0:
-        normal = -normal
-    t = math.sqrt((2.0 + gap) ** 2 - half**2)
+    half = 0.5 * xp.linalg.norm(axis)
+    normal = _array([-axis[1], axis[0], 0.0]) / (2.0 * half)
+    if xp is np:
+        if normal[0] > 0:
+            normal = -normal
+    else:
+        normal = jnp.where(normal[0] > 0, -normal, normal)
+    t = _sqrt((2.0 + gap) ** 2 - half**2)
     return mid + t * normal
 
 
@@ -187,10 +227,10 @@ def trap_in_two_d_11(
     surface gap ``gap``, and the passer at (-2, y_c + d, 0) (SPEC E5(ii): a = 8, b = 0,
     r = 2)."""
     fixed, centre = two_d_11_bed(a, b)
-    keep = ~np.all(np.isclose(fixed, centre), axis=1)
     pair = trap_2d_bed(r, theta) + centre
     trapped = _trapped_start(pair, gap)
-    return _scene([trapped, [-2.0, 1.5 * a + d, 0.0]], np.concatenate([fixed[keep], pair]))
+    bed = _xp(fixed, pair).concatenate([fixed[:_CENTRE_ROW], fixed[_CENTRE_ROW + 1 :], pair])
+    return _scene([trapped, [-2.0, 1.5 * a + d, 0.0]], bed)
 
 
 def triangle_trap_3d(
@@ -207,10 +247,10 @@ def triangle_trap_3d(
     (x0, y, z) (SPEC E5(iii)). Requires 2 <= r < 2 sqrt(3), so that the spheres do not
     overlap and the trapped sphere is held (circumradius r / sqrt 3 < 2)."""
     rho = r / math.sqrt(3.0)
-    if not (2.0 <= r and rho < 2.0):
+    if _is_concrete(r) and not (2.0 <= r and rho < 2.0):
         raise ValueError(f"triangle side r must satisfy 2 <= r < 2 sqrt(3), got r={r}")
-    fixed = np.array([[0.0, yy, zz] for yy, zz in _triangle_vertices(r)])
-    trapped = [-math.sqrt((2.0 + gap) ** 2 - rho**2), 0.0, 0.0]
+    fixed = _array([[0.0, yy, zz] for yy, zz in _triangle_vertices(r)])
+    trapped = [-_sqrt((2.0 + gap) ** 2 - rho**2), 0.0, 0.0]
     return _scene([trapped, [x0, y, z]], fixed)
 
 
@@ -221,5 +261,7 @@ def waiter_perturber(d_w: float, d_p: float, *, x_w: float = -2.2, x_p: float = 
 
 
 def _check_spacing(a: float, name: str) -> None:
+    if not _is_concrete(a):
+        return  # traced: its value is not known before run time (module docstring)
     if not np.isfinite(a) or a <= 2.0:
         raise ValueError(f"lattice spacing {name} must exceed 2 (sphere diameter), got {a}")

@@ -5,14 +5,126 @@ XLA's CPU runtime is kept to one intra-op thread per test process: the suite run
 xdist workers on two cores, so more threads per worker would only oversubscribe them. (A
 deadlock seen in earlier multi-threaded runs was jaxlib 0.10.x's batched-LAPACK bug, excluded
 by the pin in pyproject.toml; see benchmarks/repro_lapack_deadlock.py.)
+
+The suite is dominated by XLA compilation, not by running what it compiles, so the tests
+compile with LLVM's optimisation off (``--xla_backend_optimization_level=0``: about 3x
+faster to compile, 2-3x slower to run; numerics unchanged, XLA's CPU code is not fast-math)
+and with jaxsd's own choice of emitters (``--xla_cpu_use_fusion_emitters=false``, see
+``jaxsd/_compile.py``). Compiled functions are shared between the two workers, and between
+runs, through a persistent compilation cache in ``$JAXSD_TEST_CACHE_DIR`` (default: a
+folder under the system's temporary directory); ``JAXSD_TEST_CACHE_DIR=`` (empty) turns it
+off.
 """
 
 import os
+import tempfile
 
 os.environ.setdefault(
-    "XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1"
+    "XLA_FLAGS",
+    "--xla_cpu_multi_thread_eigen=false intra_op_parallelism_threads=1 "
+    "--xla_backend_optimization_level=0 --xla_cpu_use_fusion_emitters=false",
 )
 
 import jax  # noqa: E402
 
 jax.config.update("jax_enable_x64", True)
+
+_cache = os.environ.get(
+    "JAXSD_TEST_CACHE_DIR", os.path.join(tempfile.gettempdir(), "jaxsd-test-xla-cache")
+)
+if _cache:
+    jax.config.update("jax_compilation_cache_dir", _cache)
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.5)
+
+
+# The second tier (``pytest -m tier2``, run by .ci/run after the first): checks that each
+# took 20 s or more of one core in a measured run of the whole suite (pytest --durations),
+# mostly NumPy series and multipole evaluations, notebooks and experiment smoke runs. Named
+# here, in one place, by test function (every parameter of it). TIER2_MORE: the same rule
+# applied to a second measured run (2026-12-17, after the compile-time work), which found
+# the first tier at 12 min on a loaded machine.
+TIER2 = {
+    "test_twobody_table.py": {"test_shipped_table_matches_generator_off_node_lam"},
+    "test_notebooks.py": {"test_notebook_runs"},
+    "test_extremes.py": {
+        "test_float32_where_it_holds_and_where_it_fails",
+        "test_repulsion_force_law_and_its_exact_velocities",
+        "test_smallest_offset_waits_longest_and_follows_the_log_law",
+    },
+    "test_reference.py": {"test_reference_with_series_scalars"},
+    "test_readme.py": {"test_readme_python_example_runs"},
+    "test_twobody_series.py": {
+        "test_reciprocity_lambda_inverse",
+        "test_x_c_against_jeffery",
+        "test_x_c_contact_values",
+        "test_near_contact_forms_differ_by_order_xi",
+    },
+    "test_e0.py": {"test_e0_quick"},
+    "test_constraint.py": {"test_direct_equals_dense_with_motion_forces_and_polydispersity"},
+    "test_streamline.py": {
+        "test_stagnation_angle_symmetric_and_root",
+        "test_end_angle_slope_matches_finite_differences",
+    },
+    "test_twobody_multipole.py": {
+        "test_blends_unequal_spheres",
+        "test_evaluate_near_contact_and_blend",
+    },
+    "test_analysis.py": {"test_two_sphere_waiting_time_sweep", "test_converges_with_rtol"},
+    "test_dynamics.py": {"test_gradient_of_an_end_point_matches_finite_differences"},
+    "test_e5.py": {
+        "test_relaunch_criterion_no_passer_and_pulled_out",
+        "test_push_lead_rule_on_free_translation",
+    },
+    "test_event_root.py": {"test_grazing_e3_run_that_newton_failed_now_ends_on_its_plane"},
+    "test_cli.py": {"test_python_m_jaxsd_simulate"},
+    "test_resistance.py": {"test_grad_matches_finite_differences"},
+}
+
+
+TIER2_MORE = {
+    "test_twobody_multipole.py": [
+        "test_full_path_against_exact_rotation",
+        "test_near_model_fit_residuals",
+        "test_near_model_against_solve_outside_fit_window",
+    ],
+    "test_gradients.py": [
+        "test_grad_matches_central_differences",
+        "test_jacfwd_with_forward_mode_matches_central_differences",
+    ],
+    "test_streamline.py": ["test_fpf_is_one_half_at_b_zero"],
+    "test_bad_input.py": [
+        "test_flagged_bad_starts_in_sweeps",
+        "test_x64_off_is_not_silent",
+        "test_zero_drive_warns_and_gives_zero_velocities",
+        "test_flagged_path_through_a_fixed_sphere_continue",
+        "test_flagged_path_through_a_fixed_sphere",
+        "test_simulate_times_and_tolerances",
+    ],
+    "test_dynamics.py": [
+        "test_stop_conditions_and_result_codes",
+        "test_planar_reduction_is_exact_for_in_plane_scenes",
+    ],
+    "test_constraint.py": [
+        "test_head_on_with_the_default_range",
+        "test_head_on_is_the_exact_two_sphere_value",
+    ],
+    "test_twobody_table.py": ["test_shipped_table_matches_generator_at_lam_1"],
+    "test_swept_contact.py": ["test_no_hidden_overlap_on_random_scenes"],
+    "test_extremes.py": [
+        "test_simulate_with_overlap_stop_and_continue",
+        "test_a_very_long_wait_hits_max_steps_with_a_code_and_no_nan",
+    ],
+    "test_e1_e2.py": ["test_e1_smoke_summary", "test_3d13_threefold_symmetry"],
+    "test_cli.py": ["test_unwritable_outputs_are_one_line_exit_2_nothing_written"],
+}
+for _file, _names in TIER2_MORE.items():
+    TIER2.setdefault(_file, set()).update(_names)
+
+
+def pytest_collection_modifyitems(config, items):
+    import pytest
+
+    for item in items:
+        names = TIER2.get(item.path.name, ())
+        if getattr(item, "originalname", item.name) in names:
+            item.add_marker(pytest.mark.tier2)

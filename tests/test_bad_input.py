@@ -172,3 +172,266 @@ def test_x64_off_is_not_silent():
     assert out["x64"] is False and out["dtypes"] == ["float32", "float32"]
     ours = [w for w in out["warnings"] if w.startswith("jaxsd: jax_enable_x64 is off")]
     assert len(ours) == 2, out["warnings"]  # one from Scene, one from resistance_matrix
+
+
+# == The table: each bad input, what happens to it, and the message ==========================
+#
+# Issue "No silently wrong result". Two outcomes:
+#
+# * REFUSED: a ValueError / TypeError before anything is compiled (the compiled entry points
+#   are replaced by a function that fails the test, so a message from inside a compiled run
+#   cannot pass);
+# * FLAGGED: inputs that can only be judged at run time (traced sweeps, paths through a
+#   sphere) run, and the result says so: its code (Result names) and, where the code alone
+#   cannot, its diagnostics.
+#
+# Decisions where the issue is silent: a huge max_steps or number of save points is refused
+# when the memory diffrax allocates for it up front (step history, dense output, saves)
+# exceeds the machine's (or device's) memory; size ratios are checked where the model is
+# known (simulate, simulate_batch, scene files), against the ratio of the largest to the
+# smallest radius in the scene, as resistance_matrix does; stop thresholds must be finite
+# (a box side may be +-inf) and Trapped's positive, as in scene files.
+
+import dataclasses  # noqa: E402
+from collections.abc import Callable  # noqa: E402
+
+import jax  # noqa: E402
+import jax.numpy as jnp  # noqa: E402
+
+from jaxsd import (  # noqa: E402
+    CrossPlane,
+    GluingForces,
+    LeaveBox,
+    Oscillation,
+    Result,
+    RotnePragerYamakawa,
+    StokesianDynamics,
+    Trapped,
+    simulate_batch,
+)
+from jaxsd._constants import OVERLAP_TOLERANCE  # noqa: E402
+from jaxsd._scenefile import ScenefileError, parse_scene_file  # noqa: E402
+
+
+@dataclasses.dataclass(frozen=True)
+class Refused:
+    """``call()`` raises ``error`` matching ``message`` before compiling anything."""
+
+    id: str
+    call: Callable
+    error: type
+    message: str
+
+
+def _two(**kwargs):
+    return Scene(**TWO, **kwargs)
+
+
+def _free(**kwargs):
+    """simulate of the two-sphere scene, free draining, t1 = 5 unless given."""
+    kwargs = {"t1": 5.0, "model": StokesDrag(), **kwargs}
+    scene = kwargs.pop("scene", None) or _two()
+    return lambda: simulate(scene, **kwargs)
+
+
+BIG_RATIO = dict(radius=[1.0, 0.05])  # mobile sphere 1, fixed sphere 0.05: ratio 20
+RATIO_MESSAGE = (r"size ratio 20 \(mobile sphere 0, radius 1, to fixed sphere 0, radius 0.05\) "
+                 r"exceeds 10, the range of the two-sphere lubrication table")  # fmt: skip
+
+SCENE_FILE = """\
+[scene]
+mobile = [[-5.0, 0.5, 0.0]]
+fixed = [[0.0, 0.0, 0.0]]
+{scene}
+[solver]
+t1 = 10.0
+{solver}
+"""
+
+
+def _file(scene="", solver=""):
+    return lambda: parse_scene_file(SCENE_FILE.format(scene=scene, solver=solver), "bed.toml")
+
+
+REFUSED = [
+    # -- save times and run size (item 8) ---------------------------------------------------
+    Refused("ts unsorted", _free(ts=[0.0, 2.0, 1.0]), ValueError,
+            r"simulate: ts must be sorted \(non-decreasing\); ts\[2\] = 1 comes after ts\[1\] = 2"),
+    Refused("ts past t1", _free(ts=np.linspace(0.0, 6.0, 4)), ValueError,
+            r"simulate: ts must lie in \[t0, t1\] = \[0, 5\]; ts\[3\] = 6 is past t1"),
+    Refused("ts before t0", _free(t0=1.0, ts=[0.5, 2.0]), ValueError,
+            r"ts must lie in \[t0, t1\] = \[1, 5\]; ts\[0\] = 0.5 is before t0"),
+    Refused("ts NaN", _free(ts=[0.0, np.nan]), ValueError, r"ts must be finite; ts\[1\] = nan"),
+    Refused("ts empty", _free(ts=[]), ValueError, "ts is empty"),
+    Refused("huge max_steps", _free(max_steps=10**11), ValueError,
+            r"simulate: the run would need about .* GiB \(max_steps = 100000000000: .* GiB of "
+            r"step history and dense output; 2 save points.*more than the .* GiB of memory "
+            r"here; lower max_steps .*, or pass dense=False"),
+    Refused("huge max_steps, dense=False", _free(max_steps=10**12, dense=False), ValueError,
+            r"GiB of step history; 2 save points"),
+    Refused("huge batch", lambda: simulate_batch(_two(), np.broadcast_to(
+        np.array(TWO["mobile"]), (10**6, 1, 3)), t1=5.0, model=StokesDrag(),
+        max_steps=10**5), ValueError, "simulate_batch: the run would need about"),
+    Refused("GluingForces max_iterations=0", lambda: GluingForces(max_iterations=0), ValueError,
+            r"GluingForces max_iterations must be a positive int \(updates of the optimiser\), "
+            "got 0"),
+    Refused("GluingForces max_iterations=2.5", lambda: GluingForces(max_iterations=2.5),
+            ValueError, "max_iterations must be a positive int"),
+    # -- size ratios, where the model is known (item 3) -------------------------------------
+    Refused("ratio 20, simulate", _free(scene=_two(**BIG_RATIO), model=None), ValueError,
+            "simulate: " + RATIO_MESSAGE),
+    Refused("ratio 20, simulate F + lubrication",
+            _free(scene=_two(**BIG_RATIO), model=StokesianDynamics(level="F")), ValueError,
+            RATIO_MESSAGE),
+    Refused("ratio 1/11, simulate_batch", lambda: simulate_batch(
+        Scene(mobile=[[-15.0, 0.5, 0.0]], fixed=[[0.0, 0.0, 0.0]], radius=[1.0, 11.0]),
+        np.array([[[-15.0, 0.5, 0.0]], [[-16.0, 0.5, 0.0]]]), t1=1.0), ValueError,
+        r"size ratio 11 \(fixed sphere 0, radius 11, to mobile sphere 0, radius 1\)"),
+    Refused("ratio 20, velocities", lambda: velocities(_two(**BIG_RATIO)), ValueError,
+            "velocities: " + RATIO_MESSAGE),
+    Refused("ratio 20, scene file", _file(scene="fixed_radius = [0.05]"), ScenefileError,
+            r"bed.toml:4: \[scene\] fixed_radius: " + RATIO_MESSAGE
+            + r".*\(\[model\] lubrication = false, or kind = 'rpy' or 'stokes_drag'\)"),
+    Refused("huge n_save, scene file", _file(solver="n_save = 100000000000"), ScenefileError,
+            r"bed.toml:7: \[solver\] n_save: the run would need about .* GiB .*100000000000 "
+            r"save points"),
+    Refused("huge max_steps, scene file", _file(solver="max_steps = 100000000000"),
+            ScenefileError, r"bed.toml:7: \[solver\] max_steps: the run would need"),
+    # -- stop conditions built in Python (item 7) -------------------------------------------
+    Refused("LeaveBox inverted", lambda: LeaveBox([0.0, -9, -9], [-1.0, 9, 9]), ValueError,
+            r"LeaveBox needs lower < upper in every coordinate; coordinate 0 has lower 0 >= "
+            "upper -1"),
+    Refused("LeaveBox empty side", lambda: LeaveBox([-9, 2.0, -9], [9, 2.0, 9]), ValueError,
+            "coordinate 1 has lower 2 >= upper 2"),
+    Refused("LeaveBox NaN", lambda: LeaveBox([np.nan, -9, -9], [9, 9, 9]), ValueError,
+            r"LeaveBox lower and upper must not be NaN \(\+-inf for an open side\)"),
+    Refused("Trapped negative speed", lambda: Trapped(speed=-1e-3, duration=5.0), ValueError,
+            "Trapped speed must be > 0, got -0.001"),
+    Refused("Trapped negative duration", lambda: Trapped(speed=1e-3, duration=-5.0),
+            ValueError, "Trapped duration must be > 0, got -5"),
+    Refused("Trapped zero duration", lambda: Trapped(speed=1e-3, duration=0.0), ValueError,
+            "Trapped duration must be > 0, got 0"),
+    Refused("Trapped NaN speed", lambda: Trapped(speed=np.nan, duration=1.0), ValueError,
+            "Trapped speed must be finite, got nan"),
+    Refused("CrossPlane x NaN", lambda: CrossPlane(x=np.nan), ValueError,
+            "CrossPlane x must be finite, got nan"),
+    Refused("CrossPlane x inf", lambda: CrossPlane(x=np.inf), ValueError,
+            "CrossPlane x must be finite, got inf"),
+    Refused("CrossPlane x array", lambda: CrossPlane(x=[1.0, 2.0]), ValueError,
+            r"CrossPlane x must be a scalar, got shape \(2,\)"),
+    Refused("CrossPlane sphere -1", lambda: CrossPlane(x=1.0, sphere=-1), ValueError,
+            r"CrossPlane sphere must be None or a non-negative int \(a mobile sphere index\), "
+            "got -1"),
+    Refused("CrossPlane sphere 7 of 1", _free(stop=CrossPlane(x=1.0, sphere=7)), ValueError,
+            r"simulate: CrossPlane\(sphere=7\) names mobile sphere 7; the scene has 1 mobile "
+            r"sphere \(index 0\)"),
+    Refused("Trapped sphere 2 of 1", _free(stop=(CrossPlane(x=1.0), Trapped(1.0, 1.0, 2))),
+            ValueError, r"Trapped\(sphere=2\) names mobile sphere 2"),
+    Refused("LeaveBox sphere 1 of 1", _free(stop=LeaveBox([-9] * 3, [9] * 3, sphere=1)),
+            ValueError, r"LeaveBox\(sphere=1\) names mobile sphere 1"),
+    Refused("Oscillation zero axis", lambda: Oscillation(0, 1.0, 0.1, axis=(0, 0, 0)),
+            ValueError, r"Oscillation axis must be a non-zero vector, got \[0, 0, 0\]"),
+    Refused("Oscillation NaN amplitude", lambda: Oscillation(0, np.nan, 0.1), ValueError,
+            r"Oscillation amplitude must be finite, got nan"),
+]  # fmt: skip
+
+
+@pytest.fixture
+def nothing_compiles(monkeypatch):
+    """The compiled entry points fail the test if reached."""
+    import jaxsd._dynamics
+    import jaxsd._velocities
+
+    def compiled(*args, **kwargs):
+        raise AssertionError("reached a compiled entry point: the input was not refused")
+
+    for module, name in ((jaxsd._dynamics, "_run"), (jaxsd._dynamics, "_run_batch"),
+                         (jaxsd._velocities, "_velocities")):  # fmt: skip
+        monkeypatch.setattr(module, name, compiled)
+
+
+@pytest.mark.parametrize("case", REFUSED, ids=lambda c: c.id)
+def test_refused_before_compilation(case, nothing_compiles):
+    with pytest.raises(case.error, match=case.message):
+        case.call()
+
+
+def test_what_is_not_refused():
+    # The boundaries of the table above: an open box side, a size ratio of exactly 10, any
+    # ratio without lubrication, save times at t0 and t1 themselves.
+    from jaxsd._scene import check_size_ratios
+
+    LeaveBox([-np.inf, -9, -9], [9, np.inf, 9])
+    CrossPlane(x=1.0, sphere=0)
+    check_size_ratios(_two(radius=[1.0, 0.1]), StokesianDynamics(), "simulate")
+    for model in (StokesDrag(), RotnePragerYamakawa(), StokesianDynamics(lubrication=False)):
+        check_size_ratios(_two(**BIG_RATIO), model, "simulate")
+    parse_scene_file(SCENE_FILE.format(scene="fixed_radius = [0.05]\n[model]\nkind = 'rpy'",
+                                       solver=""), "bed.toml")  # fmt: skip
+    from jaxsd._dynamics import _check_ts
+
+    _check_ts(jnp.array([0.0, 0.0, 5.0]), 0.0, 5.0)
+    # Traced numbers (a sweep) are not judged when built: jax.vmap builds these.
+    jax.vmap(lambda x: CrossPlane(x=x).x)(jnp.array([np.nan, 1.0]))
+    jax.vmap(lambda s: Trapped(speed=s, duration=1.0).speed)(jnp.array([-1.0, 1.0]))
+
+
+# -- FLAGGED: judged at run time ---------------------------------------------------------------
+def _tunnel(on_overlap):
+    # Free draining: the velocity is the flow everywhere, so the steps are long (the
+    # controller has nothing to resolve) and one of them carries the sphere, whose path
+    # passes 0.5 from the fixed sphere's centre, from one side of it to the other.
+    return simulate(jaxsd.scenes.single_sphere(0.5), t1=20.0, model=StokesDrag(),
+                    ts=np.linspace(0.0, 20.0, 401), on_overlap=on_overlap)  # fmt: skip
+
+
+def test_flagged_path_through_a_fixed_sphere():
+    out = _tunnel("stop")
+    assert Result.name(out.result) == "overlap"
+    # Stopped where the gap first reaches -tolerance: x = -sqrt(1.999^2 - 0.25).
+    np.testing.assert_allclose(out.t_end, 5.0 - np.sqrt(1.999**2 - 0.25), rtol=1e-9)
+    np.testing.assert_allclose(out.min_gap, -OVERLAP_TOLERANCE, rtol=1e-6)
+    position = np.asarray(out.position)[:, 0]
+    position = position[np.all(np.isfinite(position), axis=-1)]
+    assert np.min(np.linalg.norm(position, axis=-1)) > 2.0 - 1.001 * OVERLAP_TOLERANCE
+
+
+def test_flagged_path_through_a_fixed_sphere_continue():
+    # on_overlap="continue" runs on (the caller asked for it), with the true overlap along
+    # the path in the diagnostics: 0.5 - 2 = -1.5 at the closest approach.
+    out = _tunnel("continue")
+    assert Result.name(out.result) == "successful"
+    np.testing.assert_allclose(out.min_gap, -1.5, atol=1e-9)
+    np.testing.assert_allclose(out.max_overlap, 1.5, atol=1e-9)
+    assert int(out.overlap_steps_beyond_tolerance) >= 1
+
+
+#: Starts of one traced sweep: inside the fixed sphere at the origin (overlap 1.42 radii),
+#: not finite, and one that runs to the plane x = 2.
+SWEEP_STARTS = np.array([[-0.3, 0.5, 0.0], [np.nan, 0.5, 0.0], [-5.0, 3.0, 0.0]])
+SWEEP_CODES = ["overlap", "non_finite", "event"]
+
+
+def _sweep_case(start):
+    scene = Scene(mobile=start[None], fixed=[[0.0, 0.0, 0.0]])  # traced: not checked
+    out = simulate(scene, t1=10.0, model=RotnePragerYamakawa(), stop=CrossPlane(x=2.0),
+                   planar=True, ts=jnp.linspace(0.0, 10.0, 5))  # fmt: skip
+    return dict(result=out.result, t_end=out.t_end, event=out.event, ts=out.ts)
+
+
+def _check_sweep(out):
+    assert [Result.name(c) for c in np.asarray(out["result"])] == SWEEP_CODES
+    t_end, event, ts = (np.asarray(out[k]) for k in ("t_end", "event", "ts"))
+    # The two bad starts end at t0 with nothing saved after it, and no stop condition named.
+    assert t_end[0] == 0.0 and t_end[1] == 0.0 and t_end[2] > 0.0
+    assert list(event) == [-1, -1, 0]
+    assert ts[0, 0] == 0.0 and np.all(np.isinf(ts[:2, 1:]))
+
+
+@pytest.mark.parametrize("runner", ["vmap", "chunked_vmap", "sharded_vmap"])
+def test_flagged_bad_starts_in_sweeps(runner):
+    # Under tracing the Scene's checks are skipped; the run itself ends such starts at t0.
+    fn = {"vmap": lambda f: jax.vmap(f),
+          "chunked_vmap": lambda f: jaxsd.chunked_vmap(f, chunk=2, progress=False),
+          "sharded_vmap": lambda f: jaxsd.sharded_vmap(f)}[runner]  # fmt: skip
+    _check_sweep(fn(_sweep_case)(jnp.asarray(SWEEP_STARTS)))

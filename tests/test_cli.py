@@ -14,6 +14,7 @@ import numpy as np
 import pytest
 
 import jaxsd
+import jaxsd._scenefile
 from jaxsd._cli import EXPERIMENTS, main
 
 ROOT = Path(__file__).parent.parent
@@ -142,7 +143,9 @@ def test_python_m_jaxsd_bad_file_exit_2(tmp_path):
     scene_file.write_text(FREE_DRAINING.replace('kind = "stokes_drag"', 'kind = "stokes"'))
     result = _python_m_jaxsd("simulate", str(scene_file), "--out", "runs", cwd=tmp_path)
     assert result.returncode == 2
-    lines = result.stderr.strip().splitlines()
+    # The command's own lines; XLA's C++ log lines (an executable loaded from the compilation
+    # cache logs a version note) are not the command's output.
+    lines = _our_lines(result.stderr)
     assert len(lines) == 1 and "bad.toml:7: [model] kind" in lines[0], result.stderr
     assert not (tmp_path / "runs").exists()
 
@@ -218,3 +221,123 @@ def test_list_still_works(capsys):
     text = capsys.readouterr().out
     for name in EXPERIMENTS:
         assert name in text
+
+
+# -- Output folder: checked before compiling, written atomically, no stale files -------------
+def _our_lines(err: str) -> list[str]:
+    """The command's own error lines on stderr (``jaxsd simulate: ...``), without the
+    compilation progress lines and XLA's log lines (the compilation cache)."""
+    return [line for line in err.strip().splitlines() if line.startswith("jaxsd simulate")]
+
+
+def _free_file(tmp_path, text=FREE_DRAINING, name="free.toml"):
+    scene_file = tmp_path / name
+    scene_file.write_text(text)
+    return scene_file
+
+
+@pytest.fixture
+def no_run(monkeypatch):
+    """The solve fails the test if reached (the command must stop before compiling)."""
+
+    def run(self, **kwargs):
+        raise AssertionError("the run was started")
+
+    monkeypatch.setattr(jaxsd._scenefile.SceneFile, "simulate", run)
+
+
+def test_impossible_out_fails_before_compiling(tmp_path, capsys, no_run):
+    blocker = tmp_path / "a_file"
+    blocker.write_text("not a folder")
+    argv = ["simulate", str(_free_file(tmp_path)), "--out", str(blocker / "runs")]
+    assert main(argv) == 2
+    err = _our_lines(capsys.readouterr().err)
+    assert len(err) == 1 and err[0].startswith("jaxsd simulate: cannot create output folder")
+    assert blocker.read_text() == "not a folder"
+
+
+def test_unwritable_outputs_are_one_line_exit_2_nothing_written(tmp_path, capsys, monkeypatch):
+    import jaxsd._cli as cli
+
+    def broken(args, spec, trajectory, folder, wall):
+        (folder / "trajectory.npz").write_bytes(b"partial")
+        raise OSError(28, "No space left on device")
+
+    monkeypatch.setattr(cli, "_write_files", broken)
+    out = tmp_path / "runs"
+    assert main(["simulate", str(_free_file(tmp_path)), "--out", str(out), "--no-plot"]) == 2
+    err = _our_lines(capsys.readouterr().err)
+    assert len(err) == 1 and "cannot write the outputs to" in err[0]
+    assert "No space left on device" in err[0]
+    assert not out.exists()  # the folders made for the run are removed again
+
+
+def test_rerun_is_refused_unless_overwrite_and_stale_files_go(tmp_path, capsys, monkeypatch):
+    scene_file = _free_file(tmp_path)
+    out = tmp_path / "runs"
+    folder = out / "free"
+    assert main(["simulate", str(scene_file), "--out", str(out)]) == 0
+    assert (folder / "trajectory.png").is_file()
+    before = {p.name: p.read_bytes() for p in folder.iterdir()}
+    capsys.readouterr()
+    # Refused before compiling, the earlier outputs untouched.
+    with monkeypatch.context() as m:
+        m.setattr(jaxsd._scenefile.SceneFile, "simulate",
+                  lambda self, **kw: pytest.fail("the run was started"))  # fmt: skip
+        assert main(["simulate", str(scene_file), "--out", str(out), "--no-plot"]) == 2
+    err = capsys.readouterr().err
+    assert f"output folder {folder} holds the outputs of an earlier run" in err
+    assert "(trajectory.npz, trajectory.png, summary.json, scene.toml)" in err
+    assert "pass --overwrite" in err
+    assert {p.name: p.read_bytes() for p in folder.iterdir()} == before
+    # --overwrite replaces them, says so, and removes the earlier run's figure.
+    argv = ["simulate", str(scene_file), "--out", str(out), "--no-plot", "--overwrite"]
+    assert main(argv) == 0
+    text = capsys.readouterr().out
+    assert f"replaced the outputs of an earlier run in {folder}" in text
+    assert "removed stale trajectory.png" in text
+    assert sorted(p.name for p in folder.iterdir()) == ["scene.toml", "summary.json",
+                                                        "trajectory.npz"]  # fmt: skip
+    assert json.loads((folder / "summary.json").read_text())["files"] == [
+        "scene.toml", "summary.json", "trajectory.npz"]  # fmt: skip
+
+
+def test_ctrl_c_is_one_line_exit_130_nothing_written(tmp_path, capsys, monkeypatch):
+    def interrupted(self, **kwargs):
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(jaxsd._scenefile.SceneFile, "simulate", interrupted)
+    out = tmp_path / "runs"
+    assert main(["simulate", str(_free_file(tmp_path)), "--out", str(out)]) == 130
+    captured = capsys.readouterr()
+    assert _our_lines(captured.err) == ["jaxsd simulate: interrupted; nothing written"]
+    assert "Traceback" not in captured.err and not out.exists()
+
+
+def test_ctrl_c_while_writing_leaves_nothing_partial(tmp_path, capsys, monkeypatch):
+    import jaxsd._cli as cli
+
+    real = cli._write_files
+
+    def interrupted(args, spec, trajectory, folder, wall):
+        real(args, spec, trajectory, folder, wall)  # every file written, none renamed yet
+        raise KeyboardInterrupt
+
+    monkeypatch.setattr(cli, "_write_files", interrupted)
+    out = tmp_path / "runs"
+    assert main(["simulate", str(_free_file(tmp_path)), "--out", str(out), "--no-plot"]) == 130
+    assert "interrupted; nothing written" in capsys.readouterr().err
+    assert not out.exists()
+
+
+def test_path_through_a_fixed_sphere_exits_1(tmp_path, capsys):
+    # Free draining from (-3, 0.5, 0): the straight path passes 0.5 from the fixed sphere's
+    # centre. The run ends as an overlap (exit 1), not as a crossing of x = 2.
+    text = FREE_DRAINING.replace("[[-3.0, 2.0, 0.0]]", "[[-3.0, 0.5, 0.0]]")
+    out = tmp_path / "runs"
+    assert main(["simulate", str(_free_file(tmp_path, text)), "--out", str(out),
+                 "--no-plot"]) == 1  # fmt: skip
+    summary = json.loads((out / "free" / "summary.json").read_text())
+    assert summary["result"] == "overlap" and summary["event"] is None
+    np.testing.assert_allclose(summary["min_gap"], -1e-3, rtol=1e-6)
+    assert "the run ended with 'overlap'" in capsys.readouterr().err

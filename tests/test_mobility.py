@@ -215,8 +215,10 @@ def test_one_sphere_inside_another():
     big, small = 2.0, 0.5
     x_big, x_small = np.zeros(3), np.array([0.3, 0.2, -0.4])
     m = np.asarray(_mobility.pair_mobility_block(x_small, x_big, small, big, "FT"))
-    np.testing.assert_allclose(m[:3, :3], np.eye(3) / (6 * np.pi * big), rtol=1e-14)
-    np.testing.assert_allclose(m[3:, 3:], np.eye(3) / (8 * np.pi * big**3), rtol=1e-14)
+    # Off-diagonal zeros hold to rounding of the pair-frame rotation (1e-15 of the diagonal).
+    trans, rot = 1.0 / (6 * np.pi * big), 1.0 / (8 * np.pi * big**3)
+    np.testing.assert_allclose(m[:3, :3], np.eye(3) * trans, rtol=1e-14, atol=1e-15 * trans)
+    np.testing.assert_allclose(m[3:, 3:], np.eye(3) * rot, rtol=1e-14, atol=1e-15 * rot)
     torque = np.array([0.2, -1.0, 0.7])
     rigid = np.cross(torque / (8 * np.pi * big**3), x_small - x_big)
     np.testing.assert_allclose(m[:3, 3:] @ torque, rigid, rtol=1e-14)

@@ -43,6 +43,7 @@ import jax
 import jax.numpy as jnp
 import numpy as np
 
+from .._compile import jit
 from .._constants import SCALAR_NAMES, TWOBODY_LAM_MAX, TWOBODY_LAM_MIN
 
 TABLE_FILE = "twobody_table.npz"
@@ -258,13 +259,17 @@ def _array_lam(xi, lam, consts, table: TwoBodyTable):
 _ARRAY_LAM_CHUNK = 512
 
 
-@functools.partial(jax.jit, static_argnums=0)
 def interpolate(table: TwoBodyTable, s, lam=1.0) -> dict:
     """The scalars of `table` at s = r / a1 and lam = a2 / a1 (no input checks; see
-    `resistance_scalars`). Returns a dict name -> array of the broadcast shape.
+    `resistance_scalars`). Returns a dict name -> array of the broadcast shape."""
+    return _interpolate(table, jnp.asarray(s), jnp.asarray(lam))
 
-    Jitted, with the table static (hashed by identity): one compilation per table, input
-    shape and dtype. Called eagerly, its ~1000 small operations would each be dispatched."""
+
+@jit  # the table is static (not an array)
+def _interpolate(table: TwoBodyTable, s, lam) -> dict:
+    """`interpolate`, jitted, with the table static (hashed by identity): one compilation
+    per table, input shape and dtype (called eagerly, its ~1000 small operations would
+    each be dispatched)."""
     dtype = jnp.result_type(s, lam)
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.result_type(float)  # the default float type (float64 only with x64)

@@ -1,0 +1,181 @@
+"""How jaxsd compiles: one ``jit`` for the library's entry points, and the persistent
+compilation cache.
+
+Compile time, not run time, dominates a first result: a 2d-11 trajectory at FTS +
+lubrication compiles for seconds and then runs in a fraction of one. Two measured choices
+(``benchmarks/bench_compile.py``, ``benchmarks/README.md`` "Compile time"):
+
+* ``xla_cpu_use_fusion_emitters=False`` on every jaxsd compilation: XLA:CPU's newer fusion
+  emitters compiled jaxsd's few hundred small fusions 2.1x slower than its classic
+  elemental emitters, at the same run time (2d-11 velocity solve: 6.4 s against 3.0 s to
+  compile, 1.89 ms against 1.85 ms to run). It is passed per compilation
+  (``jax.jit(..., compiler_options=)``), so nothing global changes; other backends ignore
+  CPU options.
+* The persistent compilation cache (:func:`setup_compilation`): a second process
+  loads what the first compiled. The command line turns it on; Python users call it once.
+"""
+
+from __future__ import annotations
+
+import functools
+import os
+import sys
+import threading
+import time
+from pathlib import Path
+
+import equinox as eqx
+import jax
+
+__all__ = ["jit", "setup_compilation", "default_cache_dir", "COMPILER_OPTIONS"]
+
+#: XLA options of every jaxsd compilation (module docstring).
+COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+
+def _at_top_level() -> bool:
+    """True outside every JAX trace (jit, grad, vmap): only there does ``jax.jit`` accept
+    ``compiler_options``."""
+    try:
+        from jax._src import core
+
+        return core.trace_state_clean()
+    except (ImportError, AttributeError):  # a JAX without the helper: never pass options
+        return False
+
+
+#: Seconds a first call may compile before :func:`jit` says so on stderr.
+COMPILE_NOTICE_AFTER = 2.0
+
+
+def _signature(args, kwargs):
+    """Hashable key of what decides a compilation: the tree structure, array shapes and
+    dtypes, and the other (static) leaves; None if a leaf cannot be hashed."""
+    leaves, tree = jax.tree_util.tree_flatten((args, kwargs))
+    key = [tree]
+    for leaf in leaves:
+        shape = getattr(leaf, "shape", None)
+        key.append((shape, str(leaf.dtype)) if shape is not None else leaf)
+    try:
+        hash(tuple(key))
+    except TypeError:
+        return None
+    return tuple(key)
+
+
+class _Notice:
+    """Prints ``jaxsd: compiling <what> ...`` to stderr if the call it guards is still
+    running after :data:`COMPILE_NOTICE_AFTER` seconds (a first call: compiling), and how
+    long it took when it ends. ``JAXSD_QUIET=1`` silences it."""
+
+    def __init__(self, what: str):
+        self.what = what
+        self.shown = False
+        self.timer = None
+
+    def _show(self):
+        self.shown = True
+        print(f"jaxsd: compiling {self.what} (first call for these shapes; later calls "
+              "reuse it) ...", file=sys.stderr, flush=True)  # fmt: skip
+
+    def __enter__(self):
+        if not os.environ.get("JAXSD_QUIET"):
+            self.start = time.perf_counter()
+            self.timer = threading.Timer(COMPILE_NOTICE_AFTER, self._show)
+            self.timer.daemon = True
+            self.timer.start()
+        return self
+
+    def __exit__(self, *exc):
+        if self.timer is not None:
+            self.timer.cancel()
+            if self.shown:
+                took = time.perf_counter() - self.start
+                print(f"jaxsd: ... {self.what} ready after {took:.1f} s", file=sys.stderr,
+                      flush=True)  # fmt: skip
+        return False
+
+
+def jit(fun=None, *, what: str | None = None, **kwargs):
+    """``eqx.filter_jit``, with :data:`COMPILER_OPTIONS` when called outside any JAX trace
+    (``jax.jit`` refuses them on a nested call; under ``jax.grad`` or a user's ``jax.jit``
+    the enclosing compilation's options apply: :func:`setup_compilation` sets the same
+    option for those). Usable as ``@jit`` or ``jit(f, what=..., **filter_jit_options)``.
+
+    ``what``: a phrase naming the computation ("the trajectory solve"); a top-level call
+    with a new signature that takes longer than :data:`COMPILE_NOTICE_AFTER` then says on
+    stderr that it is compiling."""
+    if fun is None:
+        return functools.partial(jit, what=what, **kwargs)
+    top = eqx.filter_jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
+    nested = eqx.filter_jit(fun, **kwargs)
+    seen = set()
+
+    @functools.wraps(fun)
+    def call(*args, **kw):
+        if not _at_top_level():
+            return nested(*args, **kw)
+        if what is None:
+            return top(*args, **kw)
+        key = _signature(args, kw)
+        if key is not None and key in seen:
+            return top(*args, **kw)
+        with _Notice(what):
+            out = jax.block_until_ready(top(*args, **kw))
+        if key is not None:
+            seen.add(key)
+        return out
+
+    call.lower = lambda *args, **kw: (top if _at_top_level() else nested).lower(*args, **kw)
+    return call
+
+
+def default_cache_dir() -> Path:
+    """``$JAXSD_CACHE_DIR``, else ``$XDG_CACHE_HOME/jaxsd/xla`` (``~/.cache/jaxsd/xla``)."""
+    if os.environ.get("JAXSD_CACHE_DIR"):
+        return Path(os.environ["JAXSD_CACHE_DIR"])
+    base = os.environ.get("XDG_CACHE_HOME") or Path.home() / ".cache"
+    return Path(base) / "jaxsd" / "xla"
+
+
+def setup_compilation(cache_dir=None, *, cache: bool = True) -> Path | None:
+    """Make first calls fast in this process: the persistent compilation cache, and jaxsd's
+    XLA option (:data:`COMPILER_OPTIONS`) for every compilation, including the ones JAX
+    makes under ``jax.grad`` or your own ``jax.jit``.
+
+    Call it once, at the start of a program or notebook, before the first JAX computation
+    (``jaxsd run`` and ``jaxsd simulate`` do). With the cache, a later process loads what
+    this one compiled instead of compiling it again (a 2d-11 trajectory: seconds to
+    compile, a fraction of one to load).
+
+    Arguments:
+        cache_dir: the cache folder (created if missing); default :func:`default_cache_dir`
+            (``$JAXSD_CACHE_DIR``, else ``~/.cache/jaxsd/xla``). Delete it to clear the
+            cache (``jaxsd cache --clear`` does).
+        cache: False: leave the persistent cache off (the XLA option is still set).
+
+    Returns:
+        The cache folder in use, or None.
+
+    This changes process-wide settings: ``XLA_FLAGS`` gains
+    ``--xla_cpu_use_fusion_emitters=false`` (read by XLA when it first compiles, so it
+    has no effect once JAX has compiled something; jaxsd's own top-level calls get the
+    option anyway), and JAX's ``jax_compilation_cache_dir`` is set, keeping every
+    compilation, however short (JAX's default keeps only those over 1 s; jaxsd's first
+    calls are many compilations of a second or two each). ``import jaxsd`` never does this.
+    """
+    flags = os.environ.get("XLA_FLAGS", "")
+    if "xla_cpu_use_fusion_emitters" not in flags:
+        os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_use_fusion_emitters=false".strip()
+    if not cache:
+        return None
+    import jax
+    from jax.experimental.compilation_cache import compilation_cache
+
+    path = default_cache_dir() if cache_dir is None else Path(cache_dir)
+    path.mkdir(parents=True, exist_ok=True)
+    jax.config.update("jax_compilation_cache_dir", str(path))
+    jax.config.update("jax_persistent_cache_min_compile_time_secs", 0.0)
+    jax.config.update("jax_persistent_cache_min_entry_size_bytes", 0)
+    compilation_cache.reset_cache()  # the cache is set up once per process: redo it here
+    return path
