@@ -151,10 +151,13 @@ def _prepared_bed(scene, model, constraint):
     """``constraint.prepare(scene, model)`` for a concrete scene, from the cache when the
     same bed, model and constraint were prepared before; ``_UNCACHED`` for a traced scene
     or strategies that cannot be hashed (array-valued options)."""
+    from ._compile import _at_top_level
     from ._scene import _is_concrete
 
     leaves = (scene.fixed, scene.radius, scene.flow, scene.motions)
-    if not _is_concrete(*leaves, model, constraint):
+    # Only outside every trace: under a caller's jit or vmap the bed may be concrete while
+    # the preparation would be traced (a cached tracer would leak out of that trace).
+    if not _at_top_level() or not _is_concrete(*leaves, model, constraint):
         return _UNCACHED
     arrays = [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(leaves)]
     key = (
