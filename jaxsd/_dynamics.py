@@ -51,8 +51,8 @@ __all__ = ["simulate", "simulate_batch", "Trajectory", "Result", "CrossPlane", "
            "Trapped"]  # fmt: skip
 
 
-class _WarmStart(diffrax.AbstractWrappedSolver):
-    """Passes the previous accepted step's mean gluing force to the vector field as ``args``."""
+class _Forwarding(diffrax.AbstractWrappedSolver):
+    """A solver wrapper that forwards everything to ``solver`` (subclasses change ``step``)."""
 
     solver: diffrax.AbstractSolver
 
@@ -74,6 +74,22 @@ class _WarmStart(diffrax.AbstractWrappedSolver):
         return self.solver.error_order(terms)
 
     def init(self, terms, t0, t1, y0, args):
+        return self.solver.init(terms, t0, t1, y0, args)
+
+    def func(self, terms, t0, y0, args):
+        return self.solver.func(terms, t0, y0, args)
+
+    @property
+    def scan_kind(self):
+        # Read by diffrax's ForwardMode / DirectAdjoint (isinstance checks see through a
+        # wrapper); _config sets the wrapped solver's scan kind for them (_scan_kind_for).
+        return getattr(self.solver, "scan_kind", None)
+
+
+class _WarmStart(_Forwarding):
+    """Passes the previous accepted step's mean gluing force to the vector field as ``args``."""
+
+    def init(self, terms, t0, t1, y0, args):
         return self.solver.init(terms, t0, t1, y0, args), args
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
@@ -85,15 +101,6 @@ class _WarmStart(diffrax.AbstractWrappedSolver):
         mean = jax.lax.stop_gradient((y1["impulse"] - y0["impulse"]) / span)
         guess = jnp.where(jnp.all(jnp.isfinite(mean)), mean, guess)
         return y1, y_error, dense, (inner, guess), result
-
-    def func(self, terms, t0, y0, args):
-        return self.solver.func(terms, t0, y0, args)
-
-    @property
-    def scan_kind(self):
-        # Read by diffrax's ForwardMode / DirectAdjoint (isinstance checks see through a
-        # wrapper); _config sets the wrapped solver's scan kind for them (_scan_kind_for).
-        return getattr(self.solver, "scan_kind", None)
 
 
 #: Pieces of a step in the swept contact check (:func:`swept_min_gap`).
@@ -180,34 +187,13 @@ def _swept_step(interpolation_cls, scene, t0, t1, dense, start, end):
     return swept_min_gap(scene, position_at, t0, t1, start, end), mobile_min_gap(scene, end, t1)
 
 
-class _SweptContact(diffrax.AbstractWrappedSolver):
+class _SweptContact(_Forwarding):
     """Checks each step along its dense output (:func:`swept_min_gap`, module docstring):
     writes the step's smallest gap to the state's ``sweep`` entry and, when ``reject``,
     rejects a step that overlaps beyond the tolerance inside but not at its end."""
 
-    solver: diffrax.AbstractSolver
     scene: eqx.Module
     reject: bool = eqx.field(static=True)
-
-    @property
-    def term_structure(self):
-        return self.solver.term_structure
-
-    @property
-    def interpolation_cls(self):
-        return self.solver.interpolation_cls
-
-    def order(self, terms):
-        return self.solver.order(terms)
-
-    def strong_order(self, terms):
-        return self.solver.strong_order(terms)
-
-    def error_order(self, terms):
-        return self.solver.error_order(terms)
-
-    def init(self, terms, t0, t1, y0, args):
-        return self.solver.init(terms, t0, t1, y0, args)
 
     def step(self, terms, t0, t1, y0, args, solver_state, made_jump):
         y1, y_error, dense, solver_state, result = self.solver.step(
@@ -231,15 +217,6 @@ class _SweptContact(diffrax.AbstractWrappedSolver):
             # gap from beyond the event time.
             dense = dict(dense, y1=dict(dense["y1"], sweep=y0["sweep"]))
         return y1, y_error, dense, solver_state, result
-
-    def func(self, terms, t0, y0, args):
-        return self.solver.func(terms, t0, y0, args)
-
-    @property
-    def scan_kind(self):
-        # Read by diffrax's ForwardMode / DirectAdjoint (isinstance checks see through a
-        # wrapper); _config sets the wrapped solver's scan kind for them (_scan_kind_for).
-        return getattr(self.solver, "scan_kind", None)
 
 
 class _Config(eqx.Module):
