@@ -27,6 +27,7 @@ Strategies (``eqx.Module``):
 from __future__ import annotations
 
 import abc
+import functools
 import math
 import os
 
@@ -135,14 +136,36 @@ def lubrication_blocks(
     return full[:, keep][:, :, keep]
 
 
+def sum_into(values: Array, index, count: int) -> Array:
+    """``zeros((count,) + rest).at[index].add(values)`` for static (NumPy) ``index``, as a
+    gather: each target reads its rows from a padded (count, max multiplicity) table of
+    source rows and sums them. XLA:CPU lowers a scatter to a while loop over its updates
+    (one loop step per pair: six such loops in the 2d-11 velocity solve); the gather is
+    one fused kernel. Traced ``index``: the scatter."""
+    if not isinstance(index, np.ndarray):
+        return jnp.zeros((count,) + values.shape[1:], values.dtype).at[index].add(values)
+    index = np.asarray(index, dtype=int).reshape(-1)
+    multiplicity = np.bincount(index, minlength=count)
+    width = int(multiplicity.max()) if index.size else 0
+    order = np.argsort(index, kind="stable")
+    start = np.cumsum(multiplicity) - multiplicity
+    table = np.full((count, width), index.size)  # index.size: the zero row appended below
+    table[index[order], np.arange(index.size) - start[index[order]]] = order
+    padded = jnp.concatenate([values, jnp.zeros((1,) + values.shape[1:], values.dtype)])
+    return padded[table].sum(axis=1)
+
+
 def apply_pairs(blocks, pair_i, pair_j, v: Array) -> Array:
     """sum over pairs of L_pair applied to v (N, q): the lubrication forces, (N, q)."""
-    out = jnp.zeros_like(v)
     if len(pair_i) == 0:
-        return out
+        return jnp.zeros_like(v)
     q = v.shape[1]
     stacked = jnp.concatenate([v[pair_i], v[pair_j]], axis=1)
     product = jnp.einsum("pab,pb->pa", blocks, stacked)
+    if isinstance(pair_i, np.ndarray) and isinstance(pair_j, np.ndarray):
+        both = jnp.concatenate([product[:, :q], product[:, q:]])
+        return sum_into(both, np.concatenate([pair_i, pair_j]), v.shape[0])
+    out = jnp.zeros_like(v)
     return out.at[pair_i].add(product[:, :q]).at[pair_j].add(product[:, q:])
 
 
@@ -249,7 +272,7 @@ class DirectElimination(AbstractConstraint):
 
     def solve(self, cache, scene, mobile, t, model, guess=None) -> ConstraintSolution:
         k, q = sizes(model)
-        n, m = scene.n_mobile, scene.n_fixed
+        n = scene.n_mobile
         moving = np.asarray(scene.moving_fixed, dtype=int)
         static = np.asarray(scene.static_fixed, dtype=int)
         d_count, s_count = n + len(moving), len(static)
@@ -299,13 +322,16 @@ class DirectElimination(AbstractConstraint):
         f_d = g @ (_pad(v_all[:d_count], k) - r_d)
         lubrication = apply_pairs(blocks, pi, pj, v_all)
         glue_moving = f_d.reshape(d_count, k)[n:, :q] + lubrication[n:d_count]
-        gluing = jnp.zeros((m, q)).at[moving].set(glue_moving)
+        glue_static = jnp.zeros((0, q))
         if s_count:
             # Only for the gluing forces (dropped by XLA where they are not used, e.g. in
             # the ODE right-hand side).
             f_s = cache["y_s"] - z @ f_d
             glue_static = f_s.reshape(s_count, k)[:, :q] + lubrication[d_count:]
-            gluing = gluing.at[static].set(glue_static + cache["forces_s"])
+            glue_static = glue_static + cache["forces_s"]
+        # moving and static partition the fixed spheres: put them back in order (a gather).
+        back = np.argsort(np.concatenate([moving, static]), kind="stable")
+        gluing = jnp.concatenate([glue_moving, glue_static])[back]
         return ConstraintSolution(u, gluing, jnp.asarray(0), jnp.asarray(0.0))
 
     def memory_estimate(self, scene, model, batch: int = 1) -> int:
@@ -329,6 +355,7 @@ class DirectElimination(AbstractConstraint):
 MEMORY_FACTORS = dict(direct_prepare=14.0, direct_solve=27.0, dense=14.5, iterative_dense=3.1)
 
 
+@functools.cache
 def available_memory() -> int | None:
     """Bytes of memory a run can use: the device's limit where JAX reports one (GPUs),
     else the machine's physical memory; None if neither is known."""
@@ -371,16 +398,15 @@ def check_memory(caller: str, scene, model, constraint, batch: int = 1) -> None:
 
 def _mobile_block(blocks, pair_i, pair_j, n: int, q: int) -> Array:
     """(nq, nq) mobile-mobile part of sum_pairs L (pairs listed with pair_i < pair_j)."""
-    out = jnp.zeros((n, n, q, q))
     if len(pair_i) == 0:
-        return out.reshape(n * q, n * q)
+        return jnp.zeros((n * q, n * q))
     first = pair_i < n  # every pair with a mobile sphere has it first
     both = first & (pair_j < n)
     b1, b2 = blocks[first], blocks[both]
     i1, i2, j2 = pair_i[first], pair_i[both], pair_j[both]
-    out = out.at[i1, i1].add(b1[:, :q, :q])
-    out = out.at[j2, j2].add(b2[:, q:, q:])
-    out = out.at[i2, j2].add(b2[:, :q, q:]).at[j2, i2].add(b2[:, q:, :q])
+    parts = [b1[:, :q, :q], b2[:, q:, q:], b2[:, :q, q:], b2[:, q:, :q]]
+    target = np.concatenate([i1 * n + i1, j2 * n + j2, i2 * n + j2, j2 * n + i2])
+    out = sum_into(jnp.concatenate(parts), target, n * n).reshape(n, n, q, q)
     return out.transpose(0, 2, 1, 3).reshape(n * q, n * q)
 
 

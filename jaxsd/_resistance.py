@@ -181,6 +181,17 @@ def _pair_matrix_basis(level: str, exact: bool) -> np.ndarray:
     ])  # fmt: skip
 
 
+def _basis_product(f, basis: np.ndarray):
+    """sum_n f[..., n] basis[n]: (..., F) with (F, a, b) constants -> (..., a, b), as one
+    matrix product of the materialised functions. (Without the barrier XLA:CPU folds the
+    sparse constant basis into one elementwise loop that recomputes every function for
+    each of the 4k^2 entries: in a profile of one 2d-11 FTS velocity solve, per-operation
+    tracing on, that loop took 71 us, the largest operation left.)"""
+    f = jax.lax.optimization_barrier(f)
+    out = f @ jnp.asarray(basis.reshape(basis.shape[0], -1), f.dtype)
+    return out.reshape(f.shape[:-1] + basis.shape[1:])
+
+
 def _two_sphere_local(a_1, a_2, level, view_1, view_2):
     """R2B_exact in the pair frame (d = e_z), (..., 2k, 2k), from the scalars of sphere 1's
     view (s = r/a_1, lam = a_2/a_1) and of sphere 2's view (s = r/a_2, lam = a_1/a_2); see
@@ -194,7 +205,7 @@ def _two_sphere_local(a_1, a_2, level, view_1, view_2):
     mean = 0.5 * (f12 + f21)
     f12, f21 = jnp.where(even, mean, f12), jnp.where(even, mean, f21)
     f = jnp.concatenate([f11, f12, f21, f22], axis=-1)
-    return jnp.einsum("...n,nab->...ab", f, jnp.asarray(_pair_matrix_basis(level, True), f.dtype))
+    return _basis_product(f, _pair_matrix_basis(level, True))
 
 
 def _two_sphere_mobility_local(r, a_1, a_2, level):
@@ -202,14 +213,14 @@ def _two_sphere_mobility_local(r, a_1, a_2, level):
     names = FUNCTION_NAMES[level]
     f_12, f_21 = mobility_functions(r, a_1, a_2, level), mobility_functions(r, a_2, a_1, level)
     f = jnp.stack([g[n] for g in (f_12, f_21) for n in names], axis=-1)
-    basis = jnp.asarray(_pair_matrix_basis(level, False), f.dtype)
-    out = jnp.einsum("...n,nab->...ab", f, basis)
+    out = _basis_product(f, _pair_matrix_basis(level, False))
     k = level_size(level)
     shape = jnp.shape(r)
-    out = out.at[..., :k, :k].add(jnp.broadcast_to(self_mobility_block(a_1, level), shape + (k, k)))
-    return out.at[..., k:, k:].add(
-        jnp.broadcast_to(self_mobility_block(a_2, level), shape + (k, k))
-    )
+    lead = [(0, 0)] * len(shape)
+    # The self blocks on the diagonal by padding (fused), not `.at[].add` (a scatter loop).
+    self_1 = jnp.broadcast_to(self_mobility_block(a_1, level), shape + (k, k))
+    self_2 = jnp.broadcast_to(self_mobility_block(a_2, level), shape + (k, k))
+    return out + jnp.pad(self_1, lead + [(0, k), (0, k)]) + jnp.pad(self_2, lead + [(k, 0), (k, 0)])
 
 
 def _both_views(r, a_1, a_2, scalars):
@@ -217,10 +228,10 @@ def _both_views(r, a_1, a_2, scalars):
     two calls with a scalar lam when both radii are scalars (the table's fast path)."""
     scalars = _resistance_scalars if scalars is None else scalars
     if jnp.ndim(a_1) == 0 and jnp.ndim(a_2) == 0:
-        view_1 = scalars(r / a_1, a_2 / a_1)
-        # One radius for both (a monodisperse scene): the two views coincide.
-        view_2 = view_1 if a_2 is a_1 else scalars(r / a_2, a_1 / a_2)
-        return view_1, view_2
+        if a_2 is a_1:  # one radius for both (a monodisperse scene): the views coincide
+            view_1 = scalars(r / a_1, 1.0)  # lam = 1 as a number: the table's fast path
+            return view_1, view_1
+        return scalars(r / a_1, a_2 / a_1), scalars(r / a_2, a_1 / a_2)
     a_1, a_2 = jnp.broadcast_to(a_1, r.shape), jnp.broadcast_to(a_2, r.shape)
     p = r.shape[0]
     both = scalars(jnp.concatenate([r / a_1, r / a_2]), jnp.concatenate([a_2 / a_1, a_1 / a_2]))

@@ -157,7 +157,9 @@ def velocities(
         constraint = WithContact(constraint, contact)
     check_memory("velocities", scene, model, constraint)
     guess = None if guess is None else jnp.asarray(guess, dtype=float)
-    t = jnp.asarray(t, dtype=float)
+    # A number stays on the host (NumPy): jnp.asarray would dispatch a conversion on every
+    # call (~0.1 ms, as much as the compiled solve of a small scene).
+    t = _as_float(t)
     cache = _prepared_bed(scene, model, constraint)
     if cache is _UNCACHED:  # a traced scene: prepared inside the caller's trace
         out, bad = _velocities(scene, model, constraint, t, guess)
@@ -168,6 +170,14 @@ def velocities(
     if bool(bad):
         raise ValueError(_NON_FINITE)
     return out
+
+
+def _as_float(value):
+    """``value`` as a scalar of JAX's default float type: a NumPy scalar array for a number
+    (no device dispatch), ``jnp.asarray`` for anything else (arrays, tracers)."""
+    if isinstance(value, (int, float, np.integer, np.floating)) and not isinstance(value, bool):
+        return np.asarray(value, dtype=np.float64 if jax.config.jax_enable_x64 else np.float32)
+    return jnp.asarray(value, dtype=float)
 
 
 #: Prepared beds (``constraint.prepare``: the static bed's factorisation) of recent concrete

@@ -98,6 +98,29 @@ class TwoBodyTable:
             }
         return self._constants[key]
 
+    def unit_ratio(self, dtype) -> dict:
+        """The table reduced to lam = 1 (equal spheres) in NumPy, cached per dtype: ``coef``
+        (F, 3, n), the Chebyshev sum in lam at x(1), and ``series_a`` (F, K + 1), the
+        far-field coefficients at lam = 1 (what `_reduce_lam` computes for a traced lam).
+        As constants they spare every evaluation of a monodisperse scene the reduction
+        over lam, a (N,) x (N, F * 3 * n) product: in a profile of one 2d-11 FTS velocity
+        solve (``jax.profiler``, per-operation tracing on) it was 170 of 717 us. (Inside a
+        trajectory XLA hoists it out of the time loop anyway.)"""
+        key = ("unit", np.dtype(dtype).name)
+        if key not in self._constants:
+            f, n_cheb, n, _ = self.coef.shape
+            lo, hi = math.log(self.lam_min), math.log(self.lam_max)
+            x = min(max((2.0 * math.log(1.0) - (lo + hi)) / (hi - lo), -1.0), 1.0)
+            cheb = np.polynomial.chebyshev.chebvander(x, n_cheb - 1)
+            by_lam = self.coef.transpose(1, 0, 3, 2).reshape(n_cheb, -1)
+            k = np.arange(self.series_c.shape[1])
+            series = self.series_c.sum(axis=2) * 2.0 ** -(k[None, :] + self.series_e[:, None])
+            self._constants[key] = {
+                "coef": (cheb @ by_lam).reshape(f, 3, n).astype(key[1]),
+                "series_a": series.astype(key[1]),
+            }
+        return self._constants[key]
+
 
 @functools.lru_cache(maxsize=1)
 def load_table() -> TwoBodyTable:
@@ -215,25 +238,49 @@ def _shared(xi, u, u_tab, t, table: TwoBodyTable):
     return basis, logs, inv_s, weight
 
 
-# The scalars are computed one after another by `lax.map` over the table's first axis: one
-# compiled body instead of 22 unrolled copies (compile time), and each scalar's (P,) result
-# materialised (XLA on CPU was measured 5x slower at P = 1e6 when all 22 were fused into one
-# (22, P) computation and sliced into the outputs).
+# Few points (the pairs of one velocity evaluation): all scalars at once as (F, P) arrays,
+# a few fused loops instead of a `lax.map` whose body runs 22 times (one while loop less
+# in the compiled solve). Many points: the scalars one after another by `lax.map` over the
+# table's first axis, each scalar's (P,) result materialised (XLA on CPU was measured 5x
+# slower at P = 1e6 when all 22 were fused into one (22, P) computation and sliced).
+_VECTOR_POINTS = 2048
 
 
-def _scalar_lam(xi, lam, consts, table: TwoBodyTable):
-    """All scalars (F, P) at the gaps xi (P,) for one lam: the table is reduced
-    over lam once, then interpolated in u only."""
-    cheb = _chebyshev_weights(_lam_to_x(lam, table), table.coef.shape[1])
-    coef = (cheb @ consts["coef_by_lam"]).reshape(len(table.names), 3, table.n_nodes)
-    series_a = _series_at_lam(lam, consts)  # (F, K + 1)
-    u, u_tab, i, t = _grid_position(xi, table)
-    shared = _shared(xi, u, u_tab, t, table)
+def _all_scalars(shared, left, right, series_a, consts, table: TwoBodyTable, vector: bool):
+    """``_one_scalar`` for every scalar: left, right (F, 3, P), series_a (F, K + 1) or
+    (F, K + 1, P); vectorised over F (``vector``) or mapped over it."""
+    if vector:
+        a = jnp.swapaxes(series_a, 0, 1)
+        a = a[..., None] if a.ndim == 2 else a  # (K + 1, F, 1 or P)
+        power, decay = consts["power"][:, None], consts["decay"][:, None]
+        return _one_scalar(shared, jnp.swapaxes(left, 0, 1), jnp.swapaxes(right, 0, 1), a,
+                           power, decay, table)  # fmt: skip
 
     def body(args):
+        left_f, right_f, a_f, power_f, decay_f = args
+        return _one_scalar(shared, left_f, right_f, a_f, power_f, decay_f, table)
+
+    return jax.lax.map(body, (left, right, series_a, consts["power"], consts["decay"]))
+
+
+def _reduce_lam(lam, consts, table: TwoBodyTable):
+    """The table at one lam: coef (F, 3, n) and the series coefficients (F, K + 1)."""
+    cheb = _chebyshev_weights(_lam_to_x(lam, table), table.coef.shape[1])
+    coef = (cheb @ consts["coef_by_lam"]).reshape(len(table.names), 3, table.n_nodes)
+    return coef, _series_at_lam(lam, consts)
+
+
+def _scalar_lam(xi, coef, series_a, consts, table: TwoBodyTable):
+    """All scalars (F, P) at the gaps xi (P,) for one lam, from the table reduced to that
+    lam (`_reduce_lam`, or `TwoBodyTable.unit_ratio`): interpolated in u only."""
+    u, u_tab, i, t = _grid_position(xi, table)
+    shared = _shared(xi, u, u_tab, t, table)
+    if xi.shape[0] <= _VECTOR_POINTS:
+        return _all_scalars(shared, coef[:, :, i], coef[:, :, i + 1], series_a, consts, table, True)
+
+    def body(args):  # gathered per scalar: (3, P) at a time, not (F, 3, P)
         coef_f, a_f, power_f, decay_f = args
-        left, right = coef_f[:, i], coef_f[:, i + 1]
-        return _one_scalar(shared, left, right, a_f, power_f, decay_f, table)
+        return _one_scalar(shared, coef_f[:, i], coef_f[:, i + 1], a_f, power_f, decay_f, table)
 
     return jax.lax.map(body, (coef, series_a, consts["power"], consts["decay"]))
 
@@ -248,12 +295,7 @@ def _array_lam(xi, lam, consts, table: TwoBodyTable):
     coef = consts["coef_by_node"]  # (n, N, F * 3)
     n_f = len(table.names)
     left, right = (jnp.einsum("pnm,pn->mp", coef[j], cheb).reshape(n_f, 3, -1) for j in (i, i + 1))
-
-    def body(args):
-        left_f, right_f, a_f, power_f, decay_f = args
-        return _one_scalar(shared, left_f, right_f, a_f, power_f, decay_f, table)
-
-    return jax.lax.map(body, (left, right, series_a, consts["power"], consts["decay"]))
+    return _all_scalars(shared, left, right, series_a, consts, table, xi.shape[0] <= _VECTOR_POINTS)
 
 
 # Points per chunk of the array-lam path (bounds its (F, N, chunk, 3) gathers to ~20 MB).
@@ -263,14 +305,17 @@ _ARRAY_LAM_CHUNK = 512
 def interpolate(table: TwoBodyTable, s, lam=1.0) -> dict:
     """The scalars of `table` at s = r / a1 and lam = a2 / a1 (no input checks; see
     `resistance_scalars`). Returns a dict name -> array of the broadcast shape."""
-    return _interpolate(table, jnp.asarray(s), jnp.asarray(lam))
+    # lam = 1 given as a number (equal spheres, a monodisperse scene): the table's own
+    # reduction to lam = 1 (`TwoBodyTable.unit_ratio`) instead of one per call.
+    unit = isinstance(lam, (int, float)) and not isinstance(lam, bool) and lam == 1.0
+    return _interpolate(table, jnp.asarray(s), jnp.asarray(lam), unit)
 
 
-@jit  # the table is static (not an array)
-def _interpolate(table: TwoBodyTable, s, lam) -> dict:
+@jit  # the table and `unit` are static (not arrays)
+def _interpolate(table: TwoBodyTable, s, lam, unit: bool = False) -> dict:
     """`interpolate`, jitted, with the table static (hashed by identity): one compilation
     per table, input shape and dtype (called eagerly, its ~1000 small operations would
-    each be dispatched)."""
+    each be dispatched). ``unit``: lam is 1 (its value is then not read)."""
     dtype = jnp.result_type(s, lam)
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.result_type(float)  # the default float type (float64 only with x64)
@@ -283,10 +328,15 @@ def _interpolate(table: TwoBodyTable, s, lam) -> dict:
         return {name: jnp.zeros(shape, dtype) for name in table.names}
     # xi = 2 (s - 1 - lam) / (1 + lam): the difference is exact for near-touching spheres
     # (Sterbenz), so xi carries the full precision of s (2 s / (1 + lam) - 2 would lose it).
-    if lam.ndim == 0:
+    if unit:  # lam = 1 exactly: xi = s - 2, the table reduced beforehand
+        shape = s.shape
+        unit_consts = table.unit_ratio(dtype)
+        coef, series_a = (jnp.asarray(unit_consts[key]) for key in ("coef", "series_a"))
+        values = _scalar_lam(s.ravel() - 2.0, coef, series_a, consts, table)
+    elif lam.ndim == 0:
         shape = s.shape
         xi = (s.ravel() - (1.0 + lam)) * (2.0 / (1.0 + lam))
-        values = _scalar_lam(xi, lam, consts, table)
+        values = _scalar_lam(xi, *_reduce_lam(lam, consts, table), consts, table)
     else:
         s_b, lam_b = jnp.broadcast_arrays(s, lam)
         shape = s_b.shape
