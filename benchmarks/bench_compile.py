@@ -16,6 +16,8 @@ direct elimination, the defaults):
 * ``grad``: ``jax.grad`` of the end point's y with respect to d through ``simulate``
   (the README's gradient), first call.
 * ``e1_quick``: ``jaxsd run E1 --quick --no-cache`` as a whole (its wall time).
+* ``percall``: not a first call: ``jaxsd.velocities(scene)`` on 2d-11 after the first,
+  process (CPU) time per call, best of 5 x 200 calls (the figure users of a loop pay).
 
 The load average is printed with each row, since these machines are shared.
 """
@@ -47,6 +49,17 @@ elif case == "simulate":
     scene = jaxsd.scenes.two_d_11(4.5, 0.0, 0.3)
     traj = jaxsd.simulate(scene, t1=60.0, stop=jaxsd.CrossPlane(x=12.0))
     jax.block_until_ready(traj.position)
+elif case == "percall":
+    scene = jaxsd.scenes.two_d_11(4.5, 0.0, 0.3)
+    jax.block_until_ready(jaxsd.velocities(scene).velocity)
+    best = float("inf")
+    for _ in range(5):
+        begin = time.process_time()
+        for _ in range(200):
+            jax.block_until_ready(jaxsd.velocities(scene).velocity)
+        best = min(best, (time.process_time() - begin) / 200)
+    print(best)
+    sys.exit(0)
 elif case == "grad":
     def end_y(d):
         scene = jaxsd.scenes.two_d_11(4.5, 0.0, d)
@@ -107,7 +120,8 @@ def main(argv=None) -> int:
                     seconds = _run_case(case, sources[label], env)
                     load = os.getloadavg()[0]
                     name = label or "working tree"
-                    shown = "failed" if seconds is None else f"{seconds:.2f} s"
+                    shown = ("failed" if seconds is None else f"{seconds * 1e3:.3f} ms"
+                             if case == "percall" else f"{seconds:.2f} s")  # fmt: skip
                     print(f"{case:12s} {name:14s} {shown:>9s}   load {load:.2f}", flush=True)
                     rows.append(dict(case=case, rev=name, seconds=seconds, load=load))
     finally:

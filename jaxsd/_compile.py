@@ -57,7 +57,7 @@ def _signature(args, kwargs):
     key = [tree]
     for leaf in leaves:
         shape = getattr(leaf, "shape", None)
-        key.append((shape, str(leaf.dtype)) if shape is not None else leaf)
+        key.append((shape, leaf.dtype) if shape is not None else leaf)  # dtypes hash as is
     try:
         hash(tuple(key))
     except TypeError:

@@ -394,10 +394,14 @@ def _run(scene, mobile0, t0, t1, rtol, atol, ts, config):
 
 
 @jit(what="the batched trajectory solve", persist=True)
-def _run_batch(scene, mobile0, t0, t1, rtol, atol, ts, config):
+def _run_batch(scene, mobile0, t0, t1, rtol, atol, ts, config, batch_size=None):
     cache = config.constraint.prepare(scene, config.model)  # once for the whole batch
     one = lambda x: _solve_one(scene, cache, x, t0, t1, rtol, atol, ts, config)  # noqa: E731
-    return jax.vmap(one)(mobile0)
+    if batch_size is None:
+        return jax.vmap(one)(mobile0)
+    # batch_size members at a time, the groups one after another: a vmapped loop steps
+    # every member until the slowest is done, a group only until its own slowest is.
+    return jax.lax.map(one, mobile0, batch_size=batch_size)
 
 
 def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, save_velocities,
@@ -562,7 +566,8 @@ def _differentiable(run, *args):
     except TypeError as err:
         if "forward-mode autodiff" not in str(err) or "custom_vjp" not in str(err):
             raise
-        adjoint = type(args[-1].adjoint).__name__
+        config = next(arg for arg in args if isinstance(arg, _Config))
+        adjoint = type(config.adjoint).__name__
         raise TypeError(FORWARD_MODE_MESSAGE.format(adjoint=f"diffrax.{adjoint}()")) from err
 
 
@@ -758,6 +763,7 @@ def simulate_batch(
     adjoint: diffrax.AbstractAdjoint | None = None,
     on_overlap: OnOverlapLike = DEFAULT_ON_OVERLAP,
     contact: AbstractContact | None = None,
+    batch_size: int | None = None,
 ) -> Trajectory:
     """:func:`simulate` for a batch of initial positions (B, n_mobile, 3) of the same scene,
     as one compiled, vmapped call (the bed factored once for the whole batch).
@@ -769,6 +775,11 @@ def simulate_batch(
             run.
         t1, t0, ...: every keyword argument of :func:`simulate`, with the same meaning and
             the same defaults.
+        batch_size: None (default): all members at once (``jax.vmap``); an integer: that
+            many at once, the groups one after another (``jax.lax.map(...,
+            batch_size=...)``; 1 is a compiled loop). A vmapped batch steps every member
+            until its slowest member is done; smaller groups stop with their own slowest
+            (benchmarks/README.md, "64-offset sweep": which pays on a CPU).
 
     Returns:
         A :class:`Trajectory` whose leaves have a leading batch axis B; equal to a Python
@@ -793,7 +804,14 @@ def simulate_batch(
                      contact)  # fmt: skip
     t0, t1, rtol, atol, ts = _times(t0, t1, rtol, atol, ts)
     _check_memory(scene, config, ts, batch=positions.shape[0], caller="simulate_batch")
-    trajectory = _differentiable(_run_batch, scene, positions, t0, t1, rtol, atol, ts, config)
+    if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int)
+                                   or batch_size < 1):  # fmt: skip
+        raise ValueError(f"simulate_batch: batch_size must be None or a positive integer, got "
+                         f"{batch_size!r}")  # fmt: skip
+    if batch_size is not None and batch_size >= positions.shape[0]:
+        batch_size = None  # one group of all: the vmapped call itself
+    trajectory = _differentiable(_run_batch, scene, positions, t0, t1, rtol, atol, ts, config,
+                                 batch_size)  # fmt: skip
     return _maybe_throw(_named(trajectory), throw)
 
 

@@ -74,6 +74,19 @@ def test_vmap_equals_a_python_loop(sweep):
             np.testing.assert_allclose(one.t_end, sweep.t_end[i], rtol=1e-3)
 
 
+def test_batch_in_groups_equals_the_vmapped_batch(sweep):
+    # batch_size: groups of members one after another (lax.map) instead of one vmap; each
+    # group stops with its own slowest member, and every member is the same run.
+    # Members clear of the lubrication cutoff (the sliding ones differ at the solver's
+    # error between batched and unbatched linear algebra: test_vmap_equals_a_python_loop).
+    pick = np.flatnonzero(np.asarray(sweep.min_gap) > 1e-4)[::3]
+    assert len(pick) >= 4
+    grouped = simulate_batch(TWO_SPHERES, starts(OFFSETS[pick]), batch_size=2, **SWEEP)
+    np.testing.assert_array_equal(grouped.num_steps, np.asarray(sweep.num_steps)[pick])
+    np.testing.assert_allclose(grouped.position, sweep.position[pick], rtol=1e-11, atol=1e-11)
+    np.testing.assert_allclose(grouped.t_end, sweep.t_end[pick], rtol=1e-11)
+
+
 def test_end_points_converge_with_rtol():
     # The crossing point of the plane x = 5 (root-found on the dense output) and its time,
     # against a tight reference, as rtol is tightened (same compiled run as the loop above:
