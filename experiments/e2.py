@@ -14,7 +14,9 @@ with a progress line (:func:`jaxsd.chunked_vmap`): the bed is built from b insid
 compilation serves every geometry.
 
 ``quick``: n = 3 (9 strata, 18 runs per b) at model level FT, rtol 1e-5; full: n = 6
-(36 strata, 72 runs per b) at FTS, rtol 1e-6.
+(36 strata, 72 runs per b) at FTS, rtol 1e-6. ``n`` (``jaxsd run E2 --strata N``) sets the
+strata per edge for either: 2 n^2 runs per b (n = 23: 1058; the cost is linear in the runs,
+the compilation is the same).
 """
 
 from __future__ import annotations
@@ -87,7 +89,7 @@ def run(out: Path, quick: bool = False, *, model=None, n=None, b_values=B_VALUES
     if model is None:
         model = StokesianDynamics(level="FT") if quick else StokesianDynamics()
     rtol = 1e-5 if quick else 1e-6
-    start = time.perf_counter()
+    start, cpu_start = time.perf_counter(), time.process_time()
     rng = np.random.default_rng(SEED)
     points = stratified_triangle_points(right_half_triangle(A), n, 2, rng)  # (H, 2, 2)
     strata = points.shape[0]
@@ -97,7 +99,7 @@ def run(out: Path, quick: bool = False, *, model=None, n=None, b_values=B_VALUES
     sweep = chunked_vmap(sweep_function(A, model, rtol), chunk=16, description="E2 sweep",
                          progress=True)  # fmt: skip
     channel, result, end = sweep(bs, ys, zs)
-    wall = time.perf_counter() - start
+    wall, cpu = time.perf_counter() - start, time.process_time() - cpu_start
     cases = []
     for k, b in enumerate(b_values):
         sel = slice(k * flat.shape[0], (k + 1) * flat.shape[0])
@@ -118,6 +120,7 @@ def run(out: Path, quick: bool = False, *, model=None, n=None, b_values=B_VALUES
         "sampling": f"stratified: y >= 0 half of the inlet triangle in {strata} sub-triangles,"
                     " 2 uniform points each (mirror symmetry y -> -y)",
         "wall_time_s": wall, "runs_total": int(bs.size),
+        "cpu_time_s": cpu, "strata_per_edge": n, "runs_per_b": int(flat.shape[0]),
     }  # fmt: skip
     np.savez(out / "e2.npz", b=bs, y=ys, z=zs, channel=channel, result=result, end=end)
     _figure(out / "e2.png", cases, bs, ys, zs, channel, b_values)

@@ -120,6 +120,11 @@ def _parser() -> argparse.ArgumentParser:
         "(e.g. jaxsd run E5 --quick --protocol reference)",
     )  # fmt: skip
     run.add_argument(
+        "--strata", type=int, default=None, metavar="N",
+        help="E2 only: strata per edge of the inlet half-triangle, 2 N^2 runs per b (default "
+        "3 with --quick, 6 without; e.g. jaxsd run E2 --strata 23: 1058 runs per b)",
+    )  # fmt: skip
+    run.add_argument(
         "--out", type=Path, default=Path("results"), help="output folder (default: results/)"
     )
     _add_cache_options(run)
@@ -188,6 +193,17 @@ def main(argv: list[str] | None = None) -> int:
                   f"{args.protocol!r}", file=sys.stderr)  # fmt: skip
             return 2
         options["protocol"] = args.protocol
+    if args.strata is not None:  # E2's strata per edge (its run's n); a one-line error else
+        import inspect
+
+        if name != "E2" or "n" not in inspect.signature(module.run).parameters:
+            print(f"jaxsd run: {name} has no --strata option (only E2 takes it)",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        if args.strata < 1:
+            print(f"jaxsd run: E2 --strata must be >= 1; got {args.strata}", file=sys.stderr)
+            return 2
+        options["n"] = args.strata
     with _compilation_cache(None if args.no_cache else _cache_dir(args.cache_dir)):
         summary_path = module.run(out=args.out / name, quick=args.quick, **options)
     print(f"{name}: wrote {summary_path}")

@@ -109,3 +109,24 @@ def test_tilted_triangle_untilted_is_e5s_and_start_touches_all_three():
     gaps = np.linalg.norm(np.asarray(tilted) - start, axis=1) - 2.0
     np.testing.assert_allclose(gaps, jaxsd.scenes.TRAP_START_GAP, rtol=1e-9)
     assert start[0] < float(np.min(np.asarray(tilted)[:, 0]))
+
+
+def test_triangle_passer_grid_spans_the_box_with_its_ends():
+    from experiments.against.triangle_scan import passer_grid
+
+    grid = passer_grid(0.0, 1.5, 0.0, 2.5, 0.25)
+    assert grid.shape == (7 * 11, 2)
+    np.testing.assert_allclose(np.unique(grid[:, 0]), np.arange(7) * 0.25, atol=1e-12)
+    np.testing.assert_allclose(np.unique(grid[:, 1]), np.arange(11) * 0.25, atol=1e-12)
+    assert grid[0].tolist() == [0.0, 0.0] and grid[1].tolist() == [0.0, 0.25]  # y outer
+    coarse = [[0, 0], [0, 0.5], [0.5, 0], [0.5, 0.5], [1, 0], [1, 0.5]]  # z = 0.9 not reached
+    assert passer_grid(0.0, 1.0, 0.0, 0.9, 0.5).tolist() == coarse
+    with pytest.raises(ValueError):
+        passer_grid(0.0, 1.0, 0.0, 1.0, 0.0)
+
+
+def test_triangle_scan_geometry_takes_the_tolerance():
+    from experiments.against.triangle_scan import _geometry
+
+    assert _geometry(None).rtol == 1e-6  # E5's
+    assert _geometry(None, 1e-8).rtol == 1e-8
