@@ -121,10 +121,9 @@ def lubrication_blocks(
     ``uniform``: every sphere has radius ``radius[0]``; it is passed as one scalar, so that
     the two-sphere table is reduced to the size ratio 1 once for all pairs instead of once
     per pair (measured 10x faster per pair at 1000 pairs)."""
-    k, q = sizes(model)
+    _, q = sizes(model)
     if len(pair_i) == 0:
         return jnp.zeros((0, 2 * q, 2 * q))
-    keep = np.concatenate([np.arange(q), k + np.arange(q)])
     if uniform:
         a_i = a_j = radius[0]
     else:
@@ -132,8 +131,7 @@ def lubrication_blocks(
     x_i, x_j = position[pair_i], position[pair_j]
     if not isinstance(boundary, Unbounded):
         x_j = x_i + boundary.separation(x_j - x_i)
-    full = _resistance.lubrication_pairs(x_i, x_j, a_i, a_j, model)
-    return full[:, keep][:, :, keep]
+    return _resistance.lubrication_pairs(x_i, x_j, a_i, a_j, model, force_velocity=True)
 
 
 def sum_into(values: Array, index, count: int) -> Array:

@@ -192,7 +192,16 @@ def _basis_product(f, basis: np.ndarray):
     return out.reshape(f.shape[:-1] + basis.shape[1:])
 
 
-def _two_sphere_local(a_1, a_2, level, view_1, view_2):
+@functools.cache
+def _force_velocity_entries(level: str) -> np.ndarray:
+    """Rows / columns of the (2k, 2k) pair matrix in the force-velocity part (U, Omega of
+    both spheres: 2q of them), in order."""
+    k = level_size(level)
+    q = min(k, 6)
+    return np.concatenate([np.arange(q), k + np.arange(q)])
+
+
+def _two_sphere_local(a_1, a_2, level, view_1, view_2, keep=None):
     """R2B_exact in the pair frame (d = e_z), (..., 2k, 2k), from the scalars of sphere 1's
     view (s = r/a_1, lam = a_2/a_1) and of sphere 2's view (s = r/a_2, lam = a_1/a_2); see
     the module docstring. Sphere 2's rows are built with -d (d = -e_z)."""
@@ -205,7 +214,8 @@ def _two_sphere_local(a_1, a_2, level, view_1, view_2):
     mean = 0.5 * (f12 + f21)
     f12, f21 = jnp.where(even, mean, f12), jnp.where(even, mean, f21)
     f = jnp.concatenate([f11, f12, f21, f22], axis=-1)
-    return _basis_product(f, _pair_matrix_basis(level, True))
+    basis = _pair_matrix_basis(level, True)
+    return _basis_product(f, basis if keep is None else basis[:, keep][:, :, keep])
 
 
 def _two_sphere_mobility_local(r, a_1, a_2, level):
@@ -301,7 +311,7 @@ def _pair_geometry(x_i, x_j, a_i, a_j, lubrication_range, gap_cutoff=LUBRICATION
     return d, weight, r_exact, r_inf
 
 
-def lubrication_pairs(x_i, x_j, a_i, a_j, model, *, scalars=None):
+def lubrication_pairs(x_i, x_j, a_i, a_j, model, *, scalars=None, force_velocity=False):
     """Pair corrections ``w(s) [R2B_exact - R2B_inf]`` for P pairs at once, (P, 2k, 2k).
 
     The batched form of :func:`lubrication_pair` (use this one for many pairs: the
@@ -312,9 +322,14 @@ def lubrication_pairs(x_i, x_j, a_i, a_j, model, *, scalars=None):
         a_i, a_j: radii, scalars (monodisperse: the table's fast path) or (P,) arrays.
         model: a model strategy object (``_models``).
         scalars: optional ``(s, lam) -> mapping`` replacing ``jaxsd.resistance_scalars``.
+        force_velocity: only the force/torque-velocity part, (P, 2q, 2q) with q = 3 ("F")
+            or 6: what the constraint solves use. The same numbers as slicing the full
+            blocks (rotations act on U, Omega and E separately), without building and
+            rotating the stresslet rows and columns of R2B_exact (R2B_inf is still the
+            inverse of the whole pair mobility).
 
     Returns:
-        (P, 2k, 2k); pair p is ordered [sphere i_p, sphere j_p].
+        (P, 2k, 2k) (or (P, 2q, 2q)); pair p is ordered [sphere i_p, sphere j_p].
     """
     k = level_size(model.level)
     x_i = jnp.asarray(x_i)
@@ -332,8 +347,11 @@ def lubrication_pairs(x_i, x_j, a_i, a_j, model, *, scalars=None):
     view_1, view_2 = _both_views(r_exact, a_i, a_j, scalars)
     # Built in the pair frame, where it depends on the distance and radii only, and rotated
     # once per pair; every step broadcasts over the pairs (no vmap: cheaper to trace).
-    exact = _two_sphere_local(a_i, a_j, level, view_1, view_2)
+    keep = _force_velocity_entries(level) if force_velocity and k > 6 else None
+    exact = _two_sphere_local(a_i, a_j, level, view_1, view_2, keep)
     far = _spd_inverse(_two_sphere_mobility_local(r_inf, a_i, a_j, level))
+    if keep is not None:  # FTS: the U, Omega rows and columns, rotated as at level FT
+        far, level = far[:, keep][:, :, keep], "FT"
     return weight[:, None, None] * rotate_block(pair_rotation(d, level), exact - far)
 
 

@@ -102,8 +102,9 @@ def pair_blocks(
         a_i = a_j = radius[0]  # one object: the kernel's monodisperse path
     else:
         a_i, a_j = radius[pair_i], radius[pair_j]
-    blocks = _resistance.lubrication_pairs(x_i, x_j, a_i, a_j, model)
-    return blocks if keep is None else blocks[:, keep][:, :, keep]
+    # keep (FTS, velocity only): the force-velocity part, built without the stresslet's.
+    return _resistance.lubrication_pairs(x_i, x_j, a_i, a_j, model,
+                                         force_velocity=keep is not None)  # fmt: skip
 
 
 class SparseLubrication(eqx.Module):
