@@ -246,7 +246,17 @@ class IterativeSolve(AbstractConstraint):
 
     @property
     def warm_start(self) -> bool:
-        return True
+        # False: ``simulate`` then keeps no gluing guess for it. The guess it would pass
+        # (the last step's mean gluing force) is carried as the time integral of every
+        # bed sphere's gluing force in the ODE state, and diffrax allocates the step
+        # history and dense output of that state for all max_steps steps up front: 16 x
+        # q N_fixed x (max_steps + 1) doubles, 29 GiB at N = 10^4 (FT, max_steps 4096;
+        # ``jaxsd._dynamics.run_memory``), O(N) but with a constant of ~3 MB per bed
+        # sphere. And a solve started from that guess took as many GMRES cycles as a
+        # cold one (a 100-sphere packing's centres, unbounded, FT and FTS, tolerance 1e-4
+        # and 1e-8, moves of 1e-3 to 0.1; benchmarks/README.md, "Scaling to large beds").
+        # ``solve`` still takes ``guess`` and ``initial``.
+        return False
 
     def converged(self, solution):
         return solution.converged

@@ -302,6 +302,34 @@ def test_matrix_free_far_field_plugs_in_on_2d_11():
     np.testing.assert_allclose(it.gluing_force, ref.gluing_force, atol=10 * TOLERANCE * scale)
 
 
+class _Reached(Exception):
+    """Raised in place of the trajectory solve: simulate got past its checks."""
+
+
+def test_a_trajectory_keeps_no_gluing_integral_of_the_bed(monkeypatch):
+    # simulate integrated every bed sphere's gluing force in the ODE state to warm-start
+    # IterativeSolve, and diffrax keeps that state's step history and dense output for
+    # every one of max_steps steps: 16 x 6 N_fixed x 4097 doubles, 29 GiB at N = 10^4.
+    # With no gluing warm start the run needs O(n_mobile x max_steps) memory: a 343-sphere
+    # bed passes the run-memory check at 64 MiB (it needed 1.0 GiB before).
+    from jaxsd import _dynamics
+
+    assert not IterativeSolve().warm_start
+    bed = scenes.cubic_array("sc", 0.3, cells=7)
+    side = bed.box[0] / 7
+    scene = jaxsd.Scene([[0.75 * side] * 3], bed.fixed, box=bed.box)
+
+    def reached(*args, **kwargs):
+        raise _Reached
+
+    monkeypatch.setattr(_dynamics, "available_memory", lambda: 64 * 2**20)
+    monkeypatch.setattr(_dynamics, "_run", reached)
+    solver = IterativeSolve(far_field=jaxsd.matrix_free_far_field)
+    with pytest.raises(_Reached):
+        jaxsd.simulate(scene, t1=1.0, model=jaxsd.StokesianDynamics(level="FT"),
+                       constraint=solver)  # fmt: skip
+
+
 # -- the convergence report in Velocities and Trajectory.result -------------------------
 
 #: A solve that cannot converge: one GMRES cycle of two Krylov vectors, tolerance 1e-12.
