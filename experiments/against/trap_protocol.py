@@ -25,7 +25,8 @@ Relaunched, as in E5 (:mod:`experiments.relaunch`): the trapped centre crosses t
 plane (one radius past the most downstream trap centre) within the horizon. Intervals are
 read off the grid (edges at the midpoints between grid points: a resolution of half the
 local grid step). ``--quick``: grid step 1 on [-4, 4] plus 0.1 on [-0.4, 1.9]; the full run
-0.05 on the window. ``--parts`` runs a subset (``e5,together,horizon,cutoff,static``); each
+0.05 on the window. ``--parts`` runs a subset (``e5,together,horizon,cutoff,static,fine``;
+``fine``: r = 2 at 10 and 12.5 deg, step 0.02 over [-1, 2.5], both protocols); each
 part is merged into ``results/against/trap_protocol.json`` as it finishes.
 """
 
@@ -43,7 +44,11 @@ HORIZON = 200.0
 LONG_HORIZON = 1000.0
 #: Lubrication cutoffs besides the default 1e-5 (None: the smallest the model accepts).
 CUTOFFS = (1e-4, None)
-PARTS = ("e5", "together", "horizon", "cutoff", "static")
+PARTS = ("e5", "together", "horizon", "cutoff", "static", "fine")
+#: The ``fine`` part: r = 2 below E5's first relaunch tilt, on a grid of step FINE_STEP over
+#: FINE_WINDOW (relaunch sets near onset can be narrower than the 0.1 of the other parts).
+FINE_CASES = ((2.0, 10.0), (2.0, 12.5))
+FINE_WINDOW, FINE_STEP = (-1.0, 2.5), 0.02
 #: Tilts of the static check (r = 2).
 STATIC_THETAS = tuple(np.arange(16.0, 30.5, 1.0))
 
@@ -164,7 +169,38 @@ def run(out, quick: bool, parts=PARTS) -> dict:
     if "static" in parts:
         summary["static_r2"] = _static_part(base, long, quick, walls, pair_trap, trapped_start)
         save()
+    if "fine" in parts:
+        key = "fine_" + "_".join(f"{r:g}:{th:g}" for r, th in FINE_CASES) + f"_step{FINE_STEP:g}"
+        summary[key] = _fine_part(base, walls, pair_trap, trapped_start)
+        save()
     return summary
+
+
+def _fine_part(base, walls, pair_trap, trapped_start):
+    """FINE_CASES on the fine grid, E5's protocol and the study's (gap 1e-3, together);
+    each call's cases and grid are kept under their own key (``--fine-cases``,
+    ``--fine-window``)."""
+    t = time.perf_counter()
+    offsets = np.round(np.arange(FINE_WINDOW[0], FINE_WINDOW[1] + 1e-9, FINE_STEP), 9)
+    held, rests, gaps, _ = _settled(base, FINE_CASES)
+    e5_rows = relaunch_map(base, FINE_CASES, rests, offsets)
+    for k, e in enumerate(e5_rows):
+        e.update(held=bool(held[k]), rest_gaps=gaps[k])
+    _print("fine e5", e5_rows)
+    starts = np.stack([np.asarray(trapped_start(pair_trap(r, np.deg2rad(th)), 1e-3))
+                       for r, th in FINE_CASES])  # fmt: skip
+    together = relaunch_map(base, FINE_CASES, starts, offsets)
+    for e, c in zip(together, controls(base, FINE_CASES, starts), strict=True):
+        e.update(start_gap=1e-3, control_leaves=c["leaves"])
+    _print("fine together gap 0.001", together)
+    walls["fine"] = time.perf_counter() - t
+    return {
+        "cases": FINE_CASES,
+        "offsets": offsets,
+        "step": FINE_STEP,
+        "e5": e5_rows,
+        "together_gap0.001": together,
+    }
 
 
 def _e5_part(base, held, rests, gaps, t_settle, offsets, variants, walls):
@@ -257,6 +293,20 @@ def _static_part(base, long, quick, walls, pair_trap, trapped_start):
     return {"horizon": LONG_HORIZON, "start_gap": 1e-5, "rows": static}
 
 
+def _fine_options(parser):
+    parser.add_argument("--fine-cases", default=None, metavar="R:THETA,...",
+                        help="the fine part's cases (default 2:10,2:12.5)")  # fmt: skip
+    parser.add_argument("--fine-window", default=None, metavar="LO,HI,STEP",
+                        help="the fine part's offsets (default -1,2.5,0.02)")  # fmt: skip
+
+
 if __name__ == "__main__":
-    args = parse(__doc__.splitlines()[0], parts=PARTS)
+    args = parse(__doc__.splitlines()[0], parts=PARTS, extra=_fine_options)
+    if args.fine_cases:
+        FINE_CASES = tuple(
+            tuple(float(v) for v in c.split(":")) for c in args.fine_cases.split(",")
+        )
+    if args.fine_window:
+        lo, hi, FINE_STEP = (float(v) for v in args.fine_window.split(","))
+        FINE_WINDOW = (lo, hi)
     run(args.out, args.quick, tuple(args.parts.split(",")))
