@@ -44,7 +44,10 @@ HORIZON = 200.0
 LONG_HORIZON = 1000.0
 #: Lubrication cutoffs besides the default 1e-5 (None: the smallest the model accepts).
 CUTOFFS = (1e-4, None)
-PARTS = ("e5", "together", "horizon", "cutoff", "static", "fine")
+PARTS = ("e5", "together", "horizon", "cutoff", "static", "fine", "medium")
+#: The ``medium`` part (claim 4): E5's medium (the trap in place of 2d-11's centre sphere,
+#: a = 8) beside the bare pair, E5's protocol, r = 2, on one fine grid of offsets.
+MEDIUM_THETAS, MEDIUM_WINDOW, MEDIUM_STEP = (12.5, 20.0), (-0.2, 1.8), 0.01
 #: The ``fine`` part: r = 2 below E5's first relaunch tilt, on a grid of step FINE_STEP over
 #: FINE_WINDOW (relaunch sets near onset can be narrower than the 0.1 of the other parts).
 FINE_CASES = ((2.0, 10.0), (2.0, 12.5))
@@ -169,11 +172,40 @@ def run(out, quick: bool, parts=PARTS) -> dict:
     if "static" in parts:
         summary["static_r2"] = _static_part(base, long, quick, walls, pair_trap, trapped_start)
         save()
+    if "medium" in parts:
+        summary["medium_fine"] = _medium_part(base, walls)
+        save()
     if "fine" in parts:
         key = "fine_" + "_".join(f"{r:g}:{th:g}" for r, th in FINE_CASES) + f"_step{FINE_STEP:g}"
         summary[key] = _fine_part(base, walls, pair_trap, trapped_start)
         save()
     return summary
+
+
+def _medium_part(base, walls):
+    """Relaunch sets of the trap alone and inside the medium on the same fine grid; the
+    medium factor is the ratio of their total widths (E5 reads it at 20 deg only)."""
+    from experiments import e5
+    from jaxsd import StokesianDynamics
+
+    t = time.perf_counter()
+    offsets = np.round(np.arange(MEDIUM_WINDOW[0], MEDIUM_WINDOW[1] + 1e-9, MEDIUM_STEP), 9)
+    cases = [(e5.MEDIUM_R, th) for th in MEDIUM_THETAS]
+    out = {"offsets": offsets, "step": MEDIUM_STEP}
+    medium = e5._Geometry("medium", StokesianDynamics(), 1e-6)
+    for name, geometry in (("pair", base), ("medium", medium)):
+        held, rests, gaps, _ = _settled(geometry, cases)
+        rows = relaunch_map(geometry, cases, rests, offsets)
+        for k, e in enumerate(rows):
+            width = sum(hi - lo for lo, hi in e["relaunch_d"])
+            e.update(held=bool(held[k]), total_width=width)
+        out[name] = rows
+        _print(f"medium part, {name}", rows)
+    out["factor"] = [p["total_width"] / m["total_width"] if m["total_width"] else None
+                     for p, m in zip(out["pair"], out["medium"], strict=True)]  # fmt: skip
+    print("medium factor (pair width / medium width) at", MEDIUM_THETAS, ":", out["factor"])
+    walls["medium_fine"] = time.perf_counter() - t
+    return out
 
 
 def _fine_part(base, walls, pair_trap, trapped_start):
