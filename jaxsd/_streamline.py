@@ -286,7 +286,8 @@ class DividingOffset:
             bisection fallbacks).
         bracket: the final bracket.
         wall_time: seconds (compiled calls; includes compilation on the first call).
-        history: per iteration (d, G or label, dG/dd or None, kind).
+        history: per iteration (d, G or label, dG/dd or None, kind): kind "newton", "bisection"
+            or "root" (G = 0 exactly at d: converged there).
         psi_s: stagnation angle used (Newton only).
     """
 
@@ -350,6 +351,13 @@ def dividing_offset(
                                               model, constraint, max_steps)  # fmt: skip
         solves += 1
         g, slope, result = float(psi) - psi_s, float(slope), int(result)
+        if g == 0.0 and result == Result.successful:
+            # An exact root (a symmetric bed can give G = 0 to the last bit): done. (The
+            # bracket update below would make d its own lower end, the Newton step d itself
+            # fail the strict bracket test, and a bisection step walk away from the root.)
+            history.append((d, g, slope, "root"))
+            converged = True
+            break
         if g > 0:
             hi = min(hi, d)
         else:

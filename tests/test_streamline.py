@@ -10,6 +10,7 @@ import math
 import numpy as np
 import pytest
 
+import jaxsd
 from experiments.e1 import fpf_2d11
 from jaxsd import (
     DirectElimination,
@@ -139,3 +140,20 @@ def test_fpf_one_half_full_model(symmetric):
     r = dividing_offset(symmetric, T=T, bracket=(-A / 2, A / 2), guess=0.3, rtol=1e-8,
                         atol=1e-10)  # fmt: skip
     assert r.converged and abs(fpf_2d11(A, r.d_star) - 0.5) < 1e-6
+
+
+def test_newton_stops_at_an_exact_root(monkeypatch):
+    # A symmetric bed can give G = psi - psi_s = 0 to the last bit (the gradients notebook's
+    # b = 0 race, at XLA's -O0); the bracket update then made d its own lower end and a
+    # bisection step walked away from the root. A linear G with its root at 0.25, reached
+    # exactly by the first Newton step from 0.3, must stop there.
+    from jaxsd import _streamline
+
+    def linear(problem, d, *args):
+        return 2.0 * (float(d) - 0.25), 2.0, int(jaxsd.Result.successful)
+
+    monkeypatch.setattr(_streamline, "_angle_and_slope", linear)
+    problem = DividingProblem(scenes.two_d_11(4.5, 0.0), scenes.two_d_11_bed(4.5, 0.0)[1])
+    out = dividing_offset(problem, T=1.0, bracket=(-1.0, 1.0), guess=0.3, psi_s=0.0)
+    assert out.converged and out.d_star == 0.25 and out.solves == 2
+    assert [h[3] for h in out.history] == ["newton", "root"]
