@@ -4,7 +4,7 @@ Run by hand (not a test), x64 on:
 
     nice -n 10 python benchmarks/bench_scaling.py [--sizes 100 300 1000 3000 10000]
         [--levels FT FTS] [--mobile 1] [--tolerance 1e-8] [--repeats 2] [--steps]
-        [--cap 600] [--json benchmarks/scaling.json] [--figure benchmarks/scaling.png]
+        [--cap 600] [--json benchmarks/scaling.json] [--figure benchmarks/figures/scaling.png]
 
 Case (a) (``--mobile 1``): one mobile sphere in ``jaxsd.scenes.random_packing(N, 0.3,
 seed=0)`` (periodic, its box), the mobile sphere at the point of a 12^3 grid farthest
@@ -286,7 +286,7 @@ def main():
     parser.add_argument("--max-steps", type=int, default=4)
     parser.add_argument("--cap", type=float, default=600.0)
     parser.add_argument("--json", default=os.path.join(HERE, "scaling.json"))
-    parser.add_argument("--figure", default=os.path.join(HERE, "scaling.png"))
+    parser.add_argument("--figure", default=os.path.join(HERE, "figures", "scaling.png"))
     parser.add_argument("--plot-only", action="store_true")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
