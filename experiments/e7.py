@@ -13,12 +13,22 @@ straining where the throat it is pressed against is narrower than it).
 From every trajectory (its unwrapped path): the pores it visits, the entry and exit throat
 and the waiting time at each junction (``junction_passages``); over all of them the
 measured junction rule P(exit | entry) beside the flux rule (exit in proportion to the
-flux out) and the streamline rule (approximated by the exit of largest outflow:
-``jaxsd.network.streamline_rule``), and the fraction of junctions left by the exit of
-largest outflow, measured and as the flux rule predicts it. A network model
-(``jaxsd.network.filtration``) then runs filtration on the network with the flux rule, the
-streamline rule and the measured rule (where measured; the flux rule elsewhere), and its
-capture profile against depth is drawn beside the one of the SD runs.
+flux out), the streamline rule and the exit of largest outflow, and the fraction of
+junctions left by the exit of largest outflow, measured and as the flux rule predicts it.
+The **streamline rule** is traced (``jaxsd.network``, docs/network.md "Streamlines"): from
+the point where a sphere's centre entered each pore, the tracer streamline of the bed's
+flow (the flow of the throat fluxes, ``flux_model``) is integrated through the pore to the
+throat it leaves by (``junction_streamlines``), and the fraction of junctions the sphere
+left by that exit is set beside the flux rule's expectation for it
+(``streamline_agreement``); for the network model, streamlines from points spread over
+every throat (``throat_streamlines``, ``streamline_strata`` per edge), weighted by the
+flux they carry and kept where a sphere of radius a_p centred there clears the bed, give
+P(exit | pore, entry) for each a_p (``streamline_rule``, the finite-size streamline rule).
+A network model (``jaxsd.network.filtration``) then runs filtration on the network with
+the flux rule, that streamline rule, the measured rule (where measured; the flux rule
+elsewhere) and the exit of largest outflow (``largest_outflow_rule``, the streamline
+rule's stand-in before), and its capture profile against depth is drawn beside the one of
+the SD runs.
 
 Beside the dilute runs: a bed of polydisperse spheres (``polydispersity``, radii uniform in
 [1 - p, 1 + p] scaled to a mean volume of the unit sphere's, :func:`bed_radii`; the
@@ -89,6 +99,8 @@ class Config:
         save_step: time between saved positions (the junction passages are read from them).
         network_particles: walkers of the network model per ratio and rule.
         flux_strata: points per throat edge of the flux quadrature.
+        streamline_strata: seeds per throat edge of the traced streamline rule
+            (``throat_streamlines``).
         max_steps: solver steps per trajectory at most.
         polydispersity: spread p of the bed radii (:func:`bed_radii`; 0: monodisperse).
         second_bed: the spread of a second bed run with ``second_bed_ratios`` (None: none).
@@ -115,6 +127,7 @@ class Config:
     save_step: float = 0.05
     network_particles: int = 20_000
     flux_strata: int = 3
+    streamline_strata: int = 3
     max_steps: int = 200_000
     polydispersity: float = 0.0
     second_bed: float | None = 0.2
@@ -233,11 +246,15 @@ def _binomial(k: int, n: int) -> tuple[float, float]:
     return p, math.sqrt(p * (1 - p) / n)
 
 
-def rule_check(net: pn.PoreNetwork, passages) -> dict:
-    """How often the measured exits are the exit of largest outflow (the streamline rule's
-    choice), against the flux rule's prediction for the same junctions (the mean over them
-    of the largest outflow fraction) and the streamline rule (1); the mean flux-rule
-    probability of the exits taken, beside its mean under the flux rule (sum p^2)."""
+def rule_check(net: pn.PoreNetwork, passages, streamlines=None) -> dict:
+    """How often the measured exits are the exit of largest outflow, against the flux
+    rule's prediction for the same junctions (the mean over them of the largest outflow
+    fraction) and the largest-outflow rule's own (1, ``streamline_rule_prediction``: the
+    name from when that rule stood for the streamline rule); the mean flux-rule
+    probability of the exits taken, beside its mean under the flux rule (sum p^2). With
+    ``streamlines`` (``junction_streamlines`` of the same runs), also the traced
+    streamline rule's agreement (``streamline_agreement``: ``streamline_exit`` and the
+    flux rule's ``flux_rule_expected_streamline_exit``, ...)."""
     flux = pn.flux_rule(net)
     hits = total = 0
     predicted, taken, expected_taken = [], [], []
@@ -255,7 +272,9 @@ def rule_check(net: pn.PoreNetwork, passages) -> dict:
                 streamline_rule_prediction=1.0,
                 mean_p_flux_of_exit_taken=float(np.mean(taken)) if total else float("nan"),
                 flux_rule_mean_p_flux=float(np.mean(expected_taken)) if total else float("nan"),
-                exits_against_the_flow=int(np.sum(np.array(taken) == 0.0)))  # fmt: skip
+                exits_against_the_flow=int(np.sum(np.array(taken) == 0.0)),
+                **({} if streamlines is None
+                   else pn.streamline_agreement(net, passages, streamlines)))  # fmt: skip
 
 
 def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
@@ -275,7 +294,11 @@ def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
     imbalance = pn.flux_imbalance(raw)
     correction = float(np.linalg.norm(net.throat_flux - raw.throat_flux)
                        / np.linalg.norm(raw.throat_flux))  # fmt: skip
-    rules = {"flux": pn.flux_rule(net), "streamline": pn.streamline_rule(net)}
+    seed_clock = time.perf_counter()
+    seeds = pn.throat_streamlines(net, bed, strata=config.streamline_strata,
+                                  model=config.flux_model)  # fmt: skip
+    seed_wall = time.perf_counter() - seed_clock
+    exited = seeds.status == pn.EXITED
     cases, all_paths, all_passages = [], {}, []
     label = f"polydispersity {polydispersity:g}: " if polydispersity else ""
     for ratio in ratios:
@@ -288,32 +311,50 @@ def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
         passed = sum(r["passed"] for r in rows)
         strained = sum(bool(r.get("strained")) for r in rows)
         p, se = _binomial(strained, len(rows))
-        table = pn.junction_table(net, passages, blocked=blocked)
+        streamline = pn.streamline_rule(net, seeds, a_p)
+        table = pn.junction_table(net, passages, blocked=blocked, streamline=streamline)
         measured = pn.measured_rule(net, table)
+        trace_clock = time.perf_counter()
+        runs = [(v, path[:, 0], path[:, 1:]) for v, path in zip(passages, paths, strict=True)]
+        traced = pn.junction_streamlines(net, bed, runs, model=config.flux_model)
+        trace_wall = time.perf_counter() - trace_clock
         network = {}
-        for name, rule in (*rules.items(), ("measured", measured)):
+        largest_rule = pn.largest_outflow_rule(net)
+        rules = (("flux", pn.flux_rule(net)), ("streamline", streamline),
+                 ("measured", measured), ("largest_outflow", largest_rule))  # fmt: skip
+        for name, rule in rules:
             walk = pn.filtration(net, a_p, rule, particles=config.network_particles,
                                  cells=config.cells, seed=config.seed)  # fmt: skip
             network[name] = dict(profile=walk.profile().tolist(),
                                  captured=float(walk.captured.mean()),
                                  passed=float(walk.passed.mean()),
                                  stuck=float(walk.stuck.mean()))  # fmt: skip
+        # the largest-outflow walk beside the three of before (``network`` keeps its keys)
+        largest = network.pop("largest_outflow")
+        # the flux of the admissible entries (a sphere centred there clears the bed)
+        fits = exited & (seeds.clearance > a_p)
         waits = _waits(passages)
         cases.append(dict(
             radius_ratio=ratio, trajectories=len(rows), passed=passed, held=held,
             strained=strained, capture_probability=p, capture_probability_stderr=se,
             capture_profile_sd=pn.capture_profile(captured, config.cells).tolist(),
-            network=network, junction_rule=rule_check(net, passages),
+            network=network, network_largest_outflow=largest,
+            streamline_seed_flux_fraction=_share(seeds.weight, fits),
+            junction_rule=rule_check(net, passages, traced), junction_streamline_wall_s=trace_wall,
             junction_table=table.rows(), **_wait_stats(waits), waits=waits.tolist(),
             runs=rows, wall_s=wall, wall_s_per_trajectory=wall / max(len(rows), 1),
         ))  # fmt: skip
         all_paths[ratio] = paths
         all_passages += passages
+        check = cases[-1]["junction_rule"]
         print(f"E7: {label}a_p/a_bed = {ratio:g}: {len(rows)} runs, {passed} passed, {held} "
               f"held ({strained} strained), {cases[-1]['junction_rule']['junctions']} "
               f"junctions, {wall:.0f} s; network, captured within {config.cells} cells: "
               f"flux rule {network['flux']['captured']:.2f}, streamline rule "
-              f"{network['streamline']['captured']:.2f}")  # fmt: skip
+              f"{network['streamline']['captured']:.2f}, largest outflow "
+              f"{largest['captured']:.2f}; junctions left by their streamline's exit "
+              f"{check['streamline_exit']:.2f} of {check['streamline_traced']} (flux rule "
+              f"{check['flux_rule_expected_streamline_exit']:.2f})")  # fmt: skip
     radius = np.asarray(bed.fixed_radius)
     return dict(
         bed=dict(n=config.n, phi=config.phi, seed=config.seed, box=list(bed.box),
@@ -329,9 +370,19 @@ def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
                      balance_correction=correction,
                      superficial_flux_raw=pn.superficial_flux(raw),
                      superficial_flux_balanced=pn.superficial_flux(net),
-                     flux_wall_s=flux_wall),
+                     flux_wall_s=flux_wall,
+                     streamline_seeds=dict(
+                         count=int(len(seeds.pore)), status=seeds.counts(),
+                         flux_fraction_exited=_share(seeds.weight, exited),
+                         steps_median=float(np.median(seeds.steps)), wall_s=seed_wall)),
         cases=cases, _net=net, _bed=bed, _paths=all_paths, _passages=all_passages,
     )  # fmt: skip
+
+
+def _share(weight, mask) -> float:
+    """The share of the total weight where ``mask`` holds (NaN with no weight)."""
+    total = float(np.sum(weight))
+    return float(np.sum(weight[mask]) / total) if total > 0 else float("nan")
 
 
 def _waits(passages) -> np.ndarray:
@@ -409,7 +460,7 @@ def crowd_run(bed: Scene, net: pn.PoreNetwork, config: Config, model, rng) -> di
     )  # fmt: skip
     wall = time.perf_counter() - clock
     times, position = trajectory_path(trajectory)
-    rows, passages = [], []
+    rows, passages, runs = [], [], []
     for s in range(k):
         x = position[:, s]
         visits = pn.junction_passages(net, times, x)
@@ -425,6 +476,10 @@ def crowd_run(bed: Scene, net: pn.PoreNetwork, config: Config, model, rng) -> di
                        strained=bool(net.throat_radius[throat] < a_p))  # fmt: skip
         rows.append(row)
         passages.append(visits)
+        runs.append((visits, times, x))
+    trace_clock = time.perf_counter()
+    traced = pn.junction_streamlines(net, bed, runs, model=config.flux_model)
+    trace_wall = time.perf_counter() - trace_clock
     count = lambda key: sum(bool(r.get(key)) for r in rows)  # noqa: E731
     void = float(np.prod(box) - np.sum(4 / 3 * np.pi * np.asarray(bed.fixed_radius) ** 3))
     waits = _waits(passages)
@@ -436,7 +491,8 @@ def crowd_run(bed: Scene, net: pn.PoreNetwork, config: Config, model, rng) -> di
         released=count("released"), moving=sum(not (r["passed"] or r["held"]) for r in rows),
         strained_fraction=_binomial(count("strained"), k),
         held_fraction=_binomial(count("held"), k),
-        junction_rule=rule_check(net, passages), **_wait_stats(waits), waits=waits.tolist(),
+        junction_rule=rule_check(net, passages, traced), junction_streamline_wall_s=trace_wall,
+        **_wait_stats(waits), waits=waits.tolist(),
         runs=rows, wall_s=wall, _paths=np.concatenate([times[:, None],
                                                          position[:, :k].reshape(len(times), -1)],
                                                         axis=1),
@@ -549,6 +605,8 @@ def _figure(out: Path, summary: dict, config: Config) -> None:
     for name, style in (("flux", "s--"), ("streamline", "^:"), ("measured", "d-.")):
         ax0.plot(ratios, [c["network"][name]["captured"] for c in cases], style,
                  label=f"network, {name} rule")  # fmt: skip
+    ax0.plot(ratios, [c["network_largest_outflow"]["captured"] for c in cases], "v:",
+             label="network, largest outflow")  # fmt: skip
     ax0.set(
         xlabel="a_p / a_bed", ylabel=f"captured within {config.cells} cells", ylim=(-0.05, 1.05)
     )
@@ -560,6 +618,8 @@ def _figure(out: Path, summary: dict, config: Config) -> None:
         ax1.plot(depth, c["network"]["flux"]["profile"], "--", color=color, label="network, flux")
         ax1.plot(depth, c["network"]["measured"]["profile"], ":", color=color,
                  label="network, measured")  # fmt: skip
+        ax1.plot(depth, c["network"]["streamline"]["profile"], "-.", color=color,
+                 label="network, streamline")  # fmt: skip
     ax1.set(xlabel="depth (cells crossed)", ylabel="fraction captured", ylim=(-0.05, 1.05))
     ax1.legend(fontsize=6)
     for c in cases:

@@ -281,9 +281,9 @@ def test_rules_from_a_uniform_flow(packing):
     np.testing.assert_allclose(flux.sum(1), 1.0, atol=1e-14)
     out = net.pore_face_sign * net.throat_flux[net.pore_throats]
     assert np.all(flux[out <= 0] == 0)
-    streamline = nw.streamline_rule(net)
-    assert np.all(streamline.sum(1) == 1)
-    np.testing.assert_array_equal(np.argmax(streamline, 1), np.argmax(out, 1))
+    largest = nw.largest_outflow_rule(net)
+    assert np.all(largest.sum(1) == 1)
+    np.testing.assert_array_equal(np.argmax(largest, 1), np.argmax(out, 1))
 
 
 def test_superficial_flux_and_balancing(packing):
@@ -344,8 +344,8 @@ def test_filtration_exact_cases(packing):
     walk = nw.filtration(net, 0.0, rule, particles=500, cells=5)
     assert walk.passed.all() and not walk.captured.any() and not walk.stuck.any()
     assert walk.profile().tolist() == [0.0] * 5
-    # the streamline rule is deterministic: particles from one pore share one fate
-    one = nw.filtration(net, np.median(net.throat_radius), nw.streamline_rule(net),
+    # the largest-outflow rule is deterministic: particles from one pore share one fate
+    one = nw.filtration(net, np.median(net.throat_radius), nw.largest_outflow_rule(net),
                         particles=200, cells=3)  # fmt: skip
     assert set(np.unique(one.captured | one.passed | one.stuck)) == {True}
 

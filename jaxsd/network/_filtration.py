@@ -6,7 +6,7 @@ import dataclasses
 
 import numpy as np
 
-from jaxsd.network._flux import _outflow, flux_rule, streamline_rule
+from jaxsd.network._flux import _outflow, flux_rule, largest_outflow_rule
 from jaxsd.network._tessellation import PoreNetwork
 
 __all__ = ["JunctionTable", "junction_table", "measured_rule", "Filtration", "filtration",
@@ -18,9 +18,11 @@ class JunctionTable:
     """Measured junction rule (from :func:`junction_table`): one row per (pore, entry
     throat, exit throat) seen, with the same as face indices 0-3 of the pore.
     ``p`` = count / n_entry, ``stderr`` its binomial standard error
-    sqrt(p (1 - p) / n_entry); ``p_flux`` and ``p_streamline`` the two rules'
-    probabilities for the same exit; ``blocked`` counts the ends at that exit (a held
-    sphere pressed against a throat narrower than itself)."""
+    sqrt(p (1 - p) / n_entry); ``p_flux``, ``p_streamline`` and ``p_largest_outflow``
+    the rules' probabilities for the same exit (the flux rule; the streamline rule given
+    to :func:`junction_table`, NaN without one; the exit of largest outflow, 1 or 0);
+    ``blocked`` counts the ends at that exit (a held sphere pressed against a throat
+    narrower than itself)."""
 
     pore: np.ndarray
     entry: np.ndarray
@@ -33,6 +35,7 @@ class JunctionTable:
     stderr: np.ndarray
     p_flux: np.ndarray
     p_streamline: np.ndarray
+    p_largest_outflow: np.ndarray
     blocked: np.ndarray
 
     def rows(self) -> list[dict]:
@@ -41,18 +44,26 @@ class JunctionTable:
         return [{k: getattr(self, k)[i].item() for k in names} for i in range(len(self.pore))]
 
 
-def junction_table(network: PoreNetwork, passages, blocked=()) -> JunctionTable:
+def junction_table(network: PoreNetwork, passages, blocked=(), *,
+                   streamline=None) -> JunctionTable:  # fmt: skip
     """Counts of (pore, entry face, exit face) over many :class:`Passages` (visits with an
     unknown entry or exit are left out), P(exit | entry) with its binomial error, beside
-    the flux rule and the streamline rule.
+    the flux rule, the streamline rule and the exit of largest outflow.
 
     Arguments:
         passages: a sequence of :class:`Passages`.
         blocked: (pore, entry face, face) triples of spheres that ended held in a pore,
             pressed against that face: counted as an exit attempt (the capture of the
             network model), flagged in ``blocked``.
+        streamline: the streamline rule to set beside the measured one, (P, 5, 4) by entry
+            face (:func:`streamline_rule` for the particles' radius) or (P, 4); None: NaN.
     """
-    flux, streamline = flux_rule(network), streamline_rule(network)
+    flux, largest = flux_rule(network), largest_outflow_rule(network)
+    if streamline is None:
+        streamline = np.full((network.n_pores, 5, 4), np.nan)
+    streamline = np.asarray(streamline, dtype=float)
+    if streamline.shape == (network.n_pores, 4):
+        streamline = np.repeat(streamline[:, None, :], 5, axis=1)
     counts: dict = {}
     for path in passages:
         ok = (path.entry_face >= 0) & (path.exit_face >= 0)
@@ -69,7 +80,7 @@ def junction_table(network: PoreNetwork, passages, blocked=()) -> JunctionTable:
         totals[(p, e)] = totals.get((p, e), 0) + c
     if not keys:
         empty = np.zeros(0, dtype=int)
-        return JunctionTable(*(empty,) * 7, *(np.zeros(0),) * 4, empty)
+        return JunctionTable(*(empty,) * 7, *(np.zeros(0),) * 5, empty)
     pore, entry, face = (np.array(v) for v in zip(*keys, strict=True))
     count = np.array([counts[k][0] for k in keys])
     n_entry = np.array([totals[(p, e)] for p, e, _ in keys])
@@ -78,7 +89,8 @@ def junction_table(network: PoreNetwork, passages, blocked=()) -> JunctionTable:
         pore=pore, entry=network.pore_throats[pore, entry], exit=network.pore_throats[pore, face],
         entry_face=entry, exit_face=face, count=count, n_entry=n_entry, p=p,
         stderr=np.sqrt(p * (1 - p) / n_entry),
-        p_flux=flux[pore, face], p_streamline=streamline[pore, face],
+        p_flux=flux[pore, face], p_streamline=streamline[pore, entry, face],
+        p_largest_outflow=largest[pore, face],
         blocked=np.array([counts[k][1] for k in keys]),
     )  # fmt: skip
 
@@ -149,8 +161,9 @@ def filtration(network: PoreNetwork, particle_radius: float, rule, *, particles:
     Arguments:
         network: a :class:`PoreNetwork` with ``throat_flux``.
         particle_radius: a_p, in the bed's length unit.
-        rule: (P, 4) exit probabilities (:func:`flux_rule`, :func:`streamline_rule`) or
-            (P, 5, 4) by entry face (:func:`measured_rule`).
+        rule: (P, 4) exit probabilities (:func:`flux_rule`,
+            :func:`largest_outflow_rule`) or (P, 5, 4) by entry face (:func:`measured_rule`,
+            :func:`streamline_rule`).
         particles, cells: how many, and how deep (box lengths along ``axis``).
         max_steps: junctions per particle at most (default 500 per cell).
 

@@ -1,5 +1,5 @@
-"""Throat fluxes of the bed's Stokes flow, their balancing, and the two classical junction
-rules (jaxsd.network)."""
+"""The bed's fluid velocity at points, throat fluxes of its Stokes flow, their balancing,
+the flux rule and the largest-outflow rule (jaxsd.network)."""
 
 from __future__ import annotations
 
@@ -9,8 +9,8 @@ import numpy as np
 
 from jaxsd.network._tessellation import PoreNetwork
 
-__all__ = ["throat_points", "bed_flux", "flux_imbalance", "balance_flux", "superficial_flux",
-           "flux_rule", "streamline_rule"]  # fmt: skip
+__all__ = ["throat_points", "bed_gap", "fluid_velocity", "bed_flux", "flux_imbalance",
+           "balance_flux", "superficial_flux", "flux_rule", "largest_outflow_rule"]  # fmt: skip
 
 
 def throat_points(network: PoreNetwork, strata: int = 3):
@@ -38,15 +38,143 @@ def throat_points(network: PoreNetwork, strata: int = 3):
     return points, weights
 
 
+def bed_gap(network: PoreNetwork, points) -> np.ndarray:
+    """(M,) surface gap from each point to the nearest bed sphere, min_i (|x - c_i| - a_i)
+    over the bed (minimum image; negative inside a sphere)."""
+    points = np.asarray(points, dtype=float).reshape(-1, 3)
+    gap = np.full(len(points), np.inf)
+    for start in range(0, len(points), 1024):
+        d = points[start : start + 1024, None, :] - network.bed_centre[None]
+        d -= network.box * np.round(d / network.box)
+        gap[start : start + 1024] = np.min(np.linalg.norm(d, axis=-1) - network.bed_radius, 1)
+    return gap
+
+
+def fluid_velocity(scene, points, *, model=None, tracer_radius: float = 0.01,
+                   chunk: int = 16) -> np.ndarray:  # fmt: skip
+    """(M, 3) the fluid velocity of the bed's Stokes flow at (M, 3) points (unwrapped
+    positions are fine): the velocity of a force-free tracer sphere of radius
+    ``tracer_radius`` there, ``jaxsd.velocities`` on the bed plus ``chunk`` tracers at a
+    time (a tracer's own disturbance is of order its radius cubed, Faxen's correction of
+    order its radius squared). The tracers of one call interact through that disturbance
+    only.
+
+    Every call has exactly ``chunk`` tracers, one compiled shape: the points are grouped so
+    that no two tracers of a call are within four tracer radii of each other (minimum
+    image), and a group short of ``chunk`` is filled with *parking* tracers, seeded points
+    clear of the bed by 0.1 and of the group by four tracer radii, whose velocities are
+    dropped. A point inside a bed sphere or within two tracer radii of its surface (where a
+    tracer would overlap it) gets the no-slip velocity 0 without a solve.
+
+    Arguments:
+        scene: the periodic bed (its fixed spheres and ``flow``; mobile spheres in it are
+            ignored).
+        model: the model of ``jaxsd.velocities`` (default ``StokesianDynamics(level="FTS",
+            lubrication=False)``, the far field: the two-sphere lubrication table does not
+            reach the tracer's size ratio).
+        chunk: tracers per call (about 4 ms a point at 16 on the E7 quick bed, 13 ms at 1,
+            5 ms at 64: the solve grows as the cube of the spheres in it).
+    """
+    import jaxsd
+
+    if model is None:
+        model = jaxsd.StokesianDynamics(level="FTS", lubrication=False)
+    box = np.asarray(scene.box, dtype=float)
+    bed = np.mod(np.asarray(scene.fixed, dtype=float), box)
+    bed_radius = np.asarray(scene.fixed_radius, dtype=float)
+    points = np.mod(np.asarray(points, dtype=float).reshape(-1, 3), box)
+    velocity = np.zeros_like(points)
+    d = points[:, None, :] - bed[None]
+    d -= box * np.round(d / box)
+    clear = np.all(np.linalg.norm(d, axis=-1) > bed_radius + 2 * tracer_radius, axis=1)
+    wanted = np.nonzero(clear)[0]
+    if len(wanted) == 0:
+        return velocity
+    spacing = 4.0 * tracer_radius
+    parking = _parking(bed, bed_radius, box, 3 * chunk + 8, spacing)
+    radius = np.concatenate([np.full(chunk, tracer_radius), bed_radius])
+    for group in _groups(points[wanted], box, chunk, spacing):
+        index = wanted[group]
+        batch = points[index]
+        if len(index) < chunk:
+            e = parking[:, None, :] - batch[None]
+            e -= box * np.round(e / box)
+            free = parking[np.all(np.linalg.norm(e, axis=-1) > spacing, axis=1)]
+            if len(free) < chunk - len(index):
+                raise ValueError("fluid_velocity: too few parking tracers clear of the points")
+            batch = np.concatenate([batch, free[: chunk - len(index)]])
+        tracer_scene = jaxsd.Scene(batch, scene.fixed, radius=radius, flow=scene.flow,
+                                   box=scene.box)  # fmt: skip
+        out = jaxsd.velocities(tracer_scene, model=model)
+        velocity[index] = np.asarray(out.velocity)[: len(index)]
+    return velocity
+
+
+def _groups(points, box, size: int, spacing: float) -> list:
+    """Greedy partition of (M, 3) points into index groups of at most ``size`` points, no
+    two of a group closer than ``spacing`` (minimum image); in order where possible."""
+    from scipy.spatial import cKDTree
+
+    wrapped = np.mod(points, box)
+    wrapped = np.where(wrapped >= box, 0.0, wrapped)  # np.mod can round up to the box
+    if len(cKDTree(wrapped, boxsize=box).query_pairs(spacing, output_type="ndarray")) == 0:
+        # the usual case: consecutive runs of ``size``
+        return [np.arange(k, min(k + size, len(points))) for k in range(0, len(points), size)]
+    groups, members = [], []
+    for i, p in enumerate(points):
+        for g, m in zip(groups, members, strict=True):
+            if len(g) < size:
+                e = np.asarray(m) - p
+                e -= box * np.round(e / box)
+                if np.all(np.linalg.norm(e, axis=-1) > spacing):
+                    g.append(i), m.append(p)
+                    break
+        else:
+            groups.append([i]), members.append([p])
+    return [np.array(g) for g in groups]
+
+
+_PARKING: dict = {}
+
+
+def _parking(bed, bed_radius, box, count: int, spacing: float) -> np.ndarray:
+    """``count`` seeded points clear of the bed by 0.1 and of each other by ``spacing``
+    (kept for the last few beds: a streamline trace asks for them at every stage)."""
+    key = (bed.tobytes(), bed_radius.tobytes(), box.tobytes(), count, spacing)
+    if key not in _PARKING:
+        _PARKING[key] = _new_parking(bed, bed_radius, box, count, spacing)
+        while len(_PARKING) > 8:
+            _PARKING.pop(next(iter(_PARKING)))
+    return _PARKING[key]
+
+
+def _new_parking(bed, bed_radius, box, count: int, spacing: float) -> np.ndarray:
+    rng = np.random.default_rng(12345)
+    out = []
+    for _ in range(1000):
+        p = rng.uniform(0.0, 1.0, (256, 3)) * box
+        d = p[:, None, :] - bed[None]
+        d -= box * np.round(d / box)
+        for q in p[np.all(np.linalg.norm(d, axis=-1) > bed_radius + 0.1, axis=1)]:
+            if out:
+                e = np.asarray(out) - q
+                e -= box * np.round(e / box)
+                if np.any(np.linalg.norm(e, axis=-1) <= spacing):
+                    continue
+            out.append(q)
+            if len(out) == count:
+                return np.asarray(out)
+    raise ValueError("fluid_velocity: no room for parking tracers clear of the bed")
+
+
 def bed_flux(network: PoreNetwork, scene, *, model=None, strata: int = 3,
              tracer_radius: float = 0.01, chunk: int = 64) -> PoreNetwork:  # fmt: skip
     """The network with ``throat_flux`` set: the volume flux of the bed's Stokes flow
     through each throat, integrated by :func:`throat_points`.
 
-    The fluid velocity at a point is the velocity of a force-free tracer sphere of radius
-    ``tracer_radius`` there (``jaxsd.velocities`` on the bed plus ``chunk`` tracers at a
-    time; a tracer's own disturbance is of order its radius cubed, Faxen's correction of
-    order its radius squared). The default model is ``StokesianDynamics(level="FTS",
+    The fluid velocity at a point is :func:`fluid_velocity`'s: that of a force-free tracer
+    sphere of radius ``tracer_radius`` there (``jaxsd.velocities`` on the bed plus
+    ``chunk`` tracers at a time). The default model is ``StokesianDynamics(level="FTS",
     lubrication=False)``, the far field (the two-sphere lubrication table does not reach
     the tracer's size ratio). Points inside a bed sphere get no weight, points within two
     tracer radii of a bed surface the no-slip velocity 0; the flux through a
@@ -60,31 +188,12 @@ def bed_flux(network: PoreNetwork, scene, *, model=None, strata: int = 3,
             velocity, drives it; mobile spheres in it are ignored).
         model: the model of ``jaxsd.velocities``; strata: points per face edge.
     """
-    import jaxsd
-
-    if model is None:
-        model = jaxsd.StokesianDynamics(level="FTS", lubrication=False)
     points, weights = throat_points(network, strata)
     flat = points.reshape(-1, 3)
-    # A tracer within two of its radii of a bed surface would overlap it: there the no-slip
-    # velocity, zero, is used instead.
-    d = flat[:, None, :] - network.bed_centre[None]
-    d -= network.box * np.round(d / network.box)
-    clear = np.all(np.linalg.norm(d, axis=-1) > network.bed_radius + 2 * tracer_radius, axis=1)
-    wanted = np.nonzero((weights.ravel() > 0) & clear)[0]
+    wanted = np.nonzero(weights.ravel() > 0)[0]
     velocity = np.zeros_like(flat)
-    bed_radius = np.asarray(scene.fixed_radius)
-    chunk = min(chunk, len(wanted))
-    for start in range(0, len(wanted), chunk):
-        index = wanted[start : start + chunk]
-        # the last chunk is padded with the first points (distinct from its own): one shape
-        padded = np.concatenate([index, wanted[: chunk - len(index)]])
-        batch = flat[padded]
-        radius = np.concatenate([np.full(chunk, tracer_radius), bed_radius])
-        tracer_scene = jaxsd.Scene(batch, scene.fixed, radius=radius, flow=scene.flow,
-                                   box=scene.box)  # fmt: skip
-        out = jaxsd.velocities(tracer_scene, model=model)
-        velocity[index] = np.asarray(out.velocity)[: len(index)]
+    velocity[wanted] = fluid_velocity(scene, flat[wanted], model=model,
+                                      tracer_radius=tracer_radius, chunk=chunk)  # fmt: skip
     normal_velocity = np.sum(velocity.reshape(points.shape) * network.throat_normal[:, None], -1)
     return dataclasses.replace(network, throat_flux=np.sum(weights * normal_velocity, axis=1))
 
@@ -142,13 +251,11 @@ def flux_rule(network: PoreNetwork) -> np.ndarray:
     return np.divide(out, total, out=np.zeros_like(out), where=total > 0)
 
 
-def streamline_rule(network: PoreNetwork) -> np.ndarray:
-    """The streamline rule, approximated: (P, 4), 1 for the face of largest outflow.
-
-    A particle that follows the tracer streamline through its entry point leaves by the
-    exit that streamline takes; without the streamlines of each pore, the exit of the
-    largest outflow (which carries the most streamlines) stands for it: a deterministic
-    rule, the limit of a particle that keeps to the main stream."""
+def largest_outflow_rule(network: PoreNetwork) -> np.ndarray:
+    """The exit of largest outflow: (P, 4), 1 for the face of each pore with the largest
+    outflow, 0 elsewhere. A deterministic rule, the limit of a particle that keeps to the
+    main stream; until the geometric :func:`streamline_rule` it stood in for the streamline
+    rule (the largest outflow carries the most streamlines, but not every streamline)."""
     out = _outflow(network)
     rule = np.zeros_like(out)
     rule[np.arange(len(out)), np.argmax(out, axis=1)] = 1.0
