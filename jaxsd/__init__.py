@@ -39,6 +39,7 @@ from ._iterative import BlockDiagonal as BlockDiagonal
 from ._iterative import IterativeSolve as IterativeSolve
 from ._iterative import MobileCholesky as MobileCholesky
 from ._iterative import matrix_free_far_field as matrix_free_far_field
+from ._local import LocalSolve as LocalSolve
 from ._models import AbstractModel as AbstractModel
 from ._models import RotnePragerYamakawa as RotnePragerYamakawa
 from ._models import StokesDrag as StokesDrag
@@ -70,9 +71,13 @@ from ._streamline import dividing_offset as dividing_offset
 from ._streamline import dividing_offset_bisection as dividing_offset_bisection
 from ._streamline import polar_angle as polar_angle
 from ._streamline import stagnation_angle as stagnation_angle
+from ._threads import blas_threads as blas_threads
+from ._threads import limit_at_import as _limit_at_import
 from ._twobody import resistance_scalars as resistance_scalars
 from ._velocities import Velocities as Velocities
 from ._velocities import velocities as velocities
+
+_limit_at_import()  # one BLAS thread unless the user chose (jaxsd/_threads.py)
 
 try:
     __version__ = _metadata.version("jaxsd")

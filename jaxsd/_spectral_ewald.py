@@ -501,13 +501,20 @@ def _green(params: SpectralEwaldParameters, box, dtype):
     return c, (kx, ky, kz), safe
 
 
-def _wave_product(position, radius, x, params, box, level):
+def _wave_field(position, radius, x, params, box, level):
+    """(3, M_x, M_y, M_z) wave-space velocity on the grid of the sources x at ``position``:
+    spread, Fourier transformed, multiplied by the scaled Green's function, transformed
+    back (module docstring). :func:`_interpolate` reads it at any spheres."""
     f = _spread(position, radius, x, params, box, level)
     fk = jnp.fft.rfftn(f, axes=(1, 2, 3))
     c, (kx, ky, kz), k2 = _green(params, box, position.dtype)
     k_dot_f = (kx * fk[0] + ky * fk[1] + kz * fk[2]) / k2
     uk = jnp.stack([fk[0] - kx * k_dot_f, fk[1] - ky * k_dot_f, fk[2] - kz * k_dot_f]) * c
-    u = jnp.fft.irfftn(uk, s=params.grid, axes=(1, 2, 3))
+    return jnp.fft.irfftn(uk, s=params.grid, axes=(1, 2, 3))
+
+
+def _wave_product(position, radius, x, params, box, level):
+    u = _wave_field(position, radius, x, params, box, level)
     return _interpolate(position, radius, u, params, box, level)
 
 
@@ -584,39 +591,46 @@ def _frame_map(w, sign, x, level):
     return jnp.concatenate(parts, axis=-1)
 
 
-def _real_product(position, radius, x, neighbours: NeighbourList, params, level, overlaps):
-    n = position.shape[0]
+def _real_rows(a_i, rho, valid, a_j, x_j, params, level, overlaps):
+    """(T, k) real-space part of sum_j M_ij x_j for T receivers of radii a_i (T,) from C
+    candidate sources each: displacements rho = x_i - x_j (T, C, 3), a mask ``valid``
+    (T, C), the sources' radii a_j (T, C) and vectors x_j (T, C, k); only pairs closer
+    than the real-space cutoff count (and r > 0: a sphere is not its own source)."""
     k = level_size(level)
-    rho_all = neighbours.displacement(position)  # (N, C, 3)
-    valid_all = neighbours.valid
-    axis = jnp.asarray([0.0, 0.0, 1.0], position.dtype)
+    axis = jnp.asarray([0.0, 0.0, 1.0], rho.dtype)
     cutoff2 = params.real_cutoff**2
     _, _, _, rows, cols = _real_map(level, float(params.alpha))
+    r2 = jnp.sum(rho * rho, axis=-1)
+    keep = valid & (r2 > 0.0) & (r2 < cutoff2)
+    r = jnp.sqrt(jnp.where(keep, r2, cutoff2))
+    d = -jnp.where(keep[..., None], rho, axis) / r[..., None]  # row -> column sphere
+    a_i = jnp.broadcast_to(a_i[..., None], r.shape)
+    # pair_rotation's frame: v = e_z - sigma d, sigma = +1 if d_z < 0 else -1.
+    sign = jnp.where(d[..., 2:] < 0.0, 1.0, -1.0).astype(d.dtype)
+    v = axis - sign * d
+    w = v / jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True))
+    t = _frame_map(w, sign, x_j, level)
+    entries = _real_entries(r, a_i, a_j, params.alpha, level)
+    y = _sparse_apply(entries, rows, cols, t, k)
+    if overlaps:
+        near = keep & (r < a_i + a_j)
+        rn = jnp.where(near, r, a_i + a_j)
+        fix = _overlap_correction_local(rn, a_i, a_j, level)
+        fix = jnp.where(near[..., None, None], fix, 0.0)
+        y = y + jnp.sum(fix * t[..., None, :], axis=-1)
+    y = _frame_map(w, sign, y, level)
+    return jnp.sum(jnp.where(keep[..., None], y, 0.0), axis=-2)
+
+
+def _real_product(position, radius, x, neighbours: NeighbourList, params, level, overlaps):
+    n = position.shape[0]
+    rho_all = neighbours.displacement(position)  # (N, C, 3)
+    valid_all = neighbours.valid
 
     def row(args):
         i, rho, valid, index = args
         j = jnp.where(valid, index, 0)
-        r2 = jnp.sum(rho * rho, axis=-1)
-        keep = valid & (r2 > 0.0) & (r2 < cutoff2)
-        r = jnp.sqrt(jnp.where(keep, r2, cutoff2))
-        d = -jnp.where(keep[..., None], rho, axis) / r[..., None]  # row -> column sphere
-        a_i = jnp.broadcast_to(radius[i][..., None], r.shape)
-        a_j = radius[j]
-        # pair_rotation's frame: v = e_z - sigma d, sigma = +1 if d_z < 0 else -1.
-        sign = jnp.where(d[..., 2:] < 0.0, 1.0, -1.0).astype(d.dtype)
-        v = axis - sign * d
-        w = v / jnp.sqrt(jnp.sum(v * v, axis=-1, keepdims=True))
-        t = _frame_map(w, sign, x[j], level)
-        entries = _real_entries(r, a_i, a_j, params.alpha, level)
-        y = _sparse_apply(entries, rows, cols, t, k)
-        if overlaps:
-            near = keep & (r < a_i + a_j)
-            rn = jnp.where(near, r, a_i + a_j)
-            fix = _overlap_correction_local(rn, a_i, a_j, level)
-            fix = jnp.where(near[..., None, None], fix, 0.0)
-            y = y + jnp.sum(fix * t[..., None, :], axis=-1)
-        y = _frame_map(w, sign, y, level)
-        return jnp.sum(jnp.where(keep[..., None], y, 0.0), axis=-2)
+        return _real_rows(radius[i], rho, valid, radius[j], x[j], params, level, overlaps)
 
     size, count = _chunks(n, max(1, REAL_CHUNK_PAIRS // max(1, neighbours.index.shape[1])))
     pad = size * count - n
