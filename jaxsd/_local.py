@@ -20,24 +20,27 @@ within the Ewald cutoff; in unbounded fluid by the direct sum over the bed.
 
 What the mobile sphere adds is a disturbance: the Schur complement S, the resistance of
 the bed to the sphere's motion relative to that flow, and the change M_ss^-1 M_sd lambda_d
-of the bed's forces. In a porous bed a point force is screened: the fixed spheres
-absorb it within a few screening lengths (Brinkman's medium; for a bed of spheres the
-screening length is ~ a / sqrt(phi) and smaller, Howells, J. Fluid Mech. 64, 449, 1974;
-Durlofsky & Brady, Phys. Fluids 30, 3329, 1987). So S is computed with the ``neighbours``
-bed spheres nearest to the mobile sphere in place of the whole bed,
+of the bed's forces. A fixed bed screens a point force (Brinkman's medium; Howells,
+J. Fluid Mech. 64, 449, 1974; Durlofsky & Brady, Phys. Fluids 30, 3329, 1987), so S is
+computed with the ``neighbours`` bed spheres nearest to the mobile sphere in place of the
+whole bed,
 
-    S ~ M_dd - M_dc M_cc^-1 M_cd      (c: the K nearest bed spheres),
+    S_K = M_dd - M_dc M_cc^-1 M_cd      (c: the K nearest bed spheres),
 
-which is exact when c holds the whole bed and converges with K as the screening decays
-(the error against K is measured, benchmarks/README.md "One sphere in a large bed"). The
-cluster's mobilities are the unbounded RPY tensors of the images nearest the sphere; in a
-periodic cell every pair block (and the self block) gets the images' correction at zero
-separation, the periodic one-sphere mobility minus the unbounded one (the leading term
-of the lattice sum for a cluster small against the box: Hasimoto, J. Fluid Mech. 5, 317,
-1959, the -2.837 a / L of a cubic cell), so that a cluster holding the whole bed of a
-small cell is exact to O(r^2 / L^2) of that correction, not exact. Lubrication acts
-between the mobile sphere and the cluster's spheres within the range (the cluster must
-hold them all: checked, ``overflow``).
+exact when c holds the whole bed. The screening is not complete: beside its screened
+Stokeslet, a force in a Brinkman medium keeps a potential (Darcy) dipole that decays as
+r^-3, so the bed beyond a cluster of radius R ~ K^(1/3) still adds ~ (a / R)^3 ~ 1/K to S,
+and the error falls algebraically (measured ~K^-0.8 at phi = 0.3; benchmarks/README.md,
+"One sphere in a large bed"). **Extrapolation**: with the cluster ordered nearest first,
+the Cholesky factor of M_cc contains that of its nearest K/2 spheres, so S_{K/2} costs one
+product more, and ``extrapolate`` (default) takes 2 S_K - S_{K/2}, the K -> infinity limit
+of a 1/K law (measured 2-10 times closer to the exact S' velocities at K >= 64). It is
+used only when the cluster is a part of the bed. The cluster's mobilities are the
+unbounded RPY tensors of the images nearest the sphere (``ewald_cluster=True``: the
+scene's Ewald sum, exact for a cluster holding the whole bed, ~0.1-0.2 s per evaluation
+for 65 spheres on a 2-core CPU). Lubrication acts between the mobile sphere and the
+cluster's spheres within the range (the cluster must hold them all: checked,
+``overflow``).
 
 Cost per evaluation: a distance to every bed sphere and a top-K selection (O(N)), the
 cluster's (K k)^3 / 3 Cholesky factor, K pair kernels, and the spectral read (P^3 nodes
@@ -48,6 +51,8 @@ products) and its field on the grid. Only for one mobile sphere in a still bed
 """
 
 from __future__ import annotations
+
+import math
 
 import equinox as eqx
 import jax
@@ -77,6 +82,10 @@ _UNCONVERGED = (
     "LocalSolve: the still bed's conjugate-gradient solve did not reach its tolerance "
     "(raise max_steps, or pass throw=False to get the answer with converged=False)"
 )
+_CROWDED = (
+    "LocalSolve: more bed spheres within the Ewald real-space cutoff of the mobile sphere "
+    "than twice the bed's mean count there (a bed far denser here than on average)"
+)
 _OVERFLOW = (
     "LocalSolve: a bed sphere within the lubrication range of the mobile sphere is not "
     "in its cluster; raise LocalSolve(neighbours=...)"
@@ -89,7 +98,8 @@ class LocalSolution(ConstraintSolution):
     ``iterations`` and ``residual``: the conjugate-gradient steps and relative residual
     of the still bed's solve (once per bed); ``converged``: that solve reached its
     tolerance and the cluster held every lubrication partner; ``overflow``: it did not
-    hold them all; ``cluster``: (K,) indices of the cluster's bed spheres."""
+    hold them all (or the real-space sum of the flow had no room for every bed sphere
+    within its cutoff); ``cluster``: (K,) indices of the cluster's bed spheres."""
 
     converged: Array
     overflow: Array
@@ -109,19 +119,34 @@ class LocalSolve(AbstractConstraint):
 
     Arguments:
         neighbours: bed spheres in the cluster (default 64; all of a smaller bed).
-        tolerance: of the still bed's solve (relative residual of the scaled conjugate
-            gradients) and of its periodic far-field products (spectral Ewald), default
-            1e-8.
+        tolerance: of the still bed's solve (largest residual component of the scaled
+            conjugate gradients, relative) and of its periodic far-field products
+            (spectral Ewald), default 1e-6: far below the cluster's truncation error
+            (~1e-3 at K = 64, benchmarks/README.md), and at 10^4 bed spheres the solve
+            at 1e-8 takes several minutes once per bed on a 2-core CPU.
         max_steps: conjugate-gradient steps allowed (default 1000).
         throw: raise (``eqx.error_if``) on an unconverged bed solve or a lubrication
             partner outside the cluster (default); False returns the answer flagged.
+        ewald_cluster: the cluster's mobilities by the scene's Ewald sum (exact with the
+            whole bed in the cluster; slow) instead of the nearest images' RPY tensors.
+        extrapolate: S from 2 S_K - S_{K/2}, the K -> infinity limit of the truncation's
+            1/K law (default True; only when the cluster is a part of the bed).
+
+    Example::
+
+        bed = jaxsd.scenes.random_packing(1000, 0.3)
+        # start: (1, 3), a centre at least one radius from every bed sphere's surface
+        scene = jaxsd.Scene(mobile=start, fixed=bed.fixed, box=bed.box)
+        v = jaxsd.velocities(scene, model=jaxsd.StokesianDynamics(level="FT"),
+                             constraint=jaxsd.LocalSolve())
     """
 
     neighbours: int = eqx.field(static=True, default=DEFAULT_NEIGHBOURS)
-    tolerance: float = eqx.field(static=True, default=1e-8)
+    tolerance: float = eqx.field(static=True, default=1e-6)
     max_steps: int = eqx.field(static=True, default=1000)
     throw: bool = eqx.field(static=True, default=True)
     ewald_cluster: bool = eqx.field(static=True, default=False)
+    extrapolate: bool = eqx.field(static=True, default=True)
 
     def __check_init__(self):
         for name in ("neighbours", "max_steps"):
@@ -191,9 +216,11 @@ class LocalSolve(AbstractConstraint):
         y = z / scale
         out.update(y=y, iterations=sol.stats["num_steps"], residual=residual)
         if params is not None:
-            from ._spectral_ewald import _wave_field
+            from ._spectral_ewald import _unfold, _wave_field
 
-            out["field"] = _wave_field(x_s, a_s, y, params, scene.box, model.level)
+            # Kept padded (each sphere's window contiguous), so that a read is P^3 nodes.
+            field = _wave_field(x_s, a_s, y, params, scene.box, model.level)
+            out["field"] = _unfold(field, params)
         return out
 
     def solve(self, cache, scene, mobile, t, model, guess=None) -> LocalSolution:
@@ -215,7 +242,7 @@ class LocalSolve(AbstractConstraint):
         if count < m:
             _, cluster = jax.lax.top_k(-jax.lax.stop_gradient(r2), count)
         else:
-            cluster = jnp.arange(m)
+            cluster = jnp.argsort(jax.lax.stop_gradient(r2))  # nearest first, as top_k
         rel, a_c, v_c = delta[cluster], a_s[cluster], v_fixed[cluster]
 
         # Lubrication between the mobile sphere and the cluster; every partner inside it.
@@ -232,15 +259,22 @@ class LocalSolve(AbstractConstraint):
             else:
                 mob = grand_mobility(position, radius, model.level)
             m_dd, m_dc, m_cc = mob[:k, :k], mob[:k, k:], mob[k:, k:]
-            chol = jsl.cho_factor(0.5 * (m_cc + m_cc.T), lower=True)
-            z = jsl.cho_solve(chol, m_dc.T)  # M_cc^-1 M_cd, (K k, k)
-            schur = m_dd - m_dc @ z
+            chol = jnp.linalg.cholesky(0.5 * (m_cc + m_cc.T))
+            half = jsl.solve_triangular(chol, m_dc.T, lower=True)  # L^-1 M_cd, (K k, k)
+            z = jsl.solve_triangular(chol.T, half, lower=False)  # M_cc^-1 M_cd
+            schur = m_dd - half.T @ half
+            if self.extrapolate and count < m:
+                # The cluster is ordered nearest first, so the leading (K/2) k rows of
+                # L^-1 M_cd are those of the nearest K/2 spheres' own factor: their Schur
+                # complement costs one product more (module docstring, "Extrapolation").
+                h = (count // 2) * k
+                schur = 2.0 * schur - (m_dd - half[:h].T @ half[:h])
             g = jnp.linalg.inv(0.5 * (schur + schur.T))
-            r_d = _background(scene, cache, x_m, a_m, model, self.tolerance)
+            r_d, crowded = _background(scene, cache, x_m, a_m, model, self.tolerance)
         else:
             z = jnp.zeros((count * k, k))
             g = jnp.diag(1.0 / jnp.diagonal(self_mobility_block(a_m[None], model.level)[0]))
-            r_d = jnp.zeros(k)
+            r_d, crowded = jnp.zeros(k), jnp.asarray(False)
 
         l_mm = jnp.sum(blocks[:, :q, :q], axis=0)
         l_mb_v = jnp.einsum("pab,pb->a", blocks[:, :q, q:], v_c)
@@ -255,8 +289,10 @@ class LocalSolve(AbstractConstraint):
         gluing = y[:, :q] + cache["forces_static"]
         gluing = gluing.at[cluster].add(change + lub_c)
 
+        overflow = overflow | crowded
         converged = (cache["residual"] <= self.tolerance) & jnp.logical_not(overflow)
         if self.throw:
+            u = eqx.error_if(u, crowded, _CROWDED)
             u = eqx.error_if(u, overflow, _OVERFLOW)
             u = eqx.error_if(u, cache["residual"] > self.tolerance, _UNCONVERGED)
         return LocalSolution(
@@ -298,18 +334,18 @@ def _bed_operator(scene, model, tolerance):
 
 def _background(scene, cache, x_m, a_m, model, tolerance):
     """r_d = M_ds y_s: the still bed's far-field velocity (rotation, strain) at the mobile
-    sphere, with its Faxen factors (k,)."""
+    sphere, with its Faxen factors (k,); and whether more bed spheres were within the
+    real-space cutoff than the room kept for them."""
     k, _ = sizes(model)
     x_s, a_s, y = scene.fixed, scene.fixed_radius, cache["y"]
     if "field" not in cache:
-        return scene.boundary.cross_mobility(x_m[None], a_m[None], x_s, a_s, model.level) @ (
-            y.reshape(-1)
-        )
-    from ._spectral_ewald import _interpolate, _real_rows
+        m_ds = scene.boundary.cross_mobility(x_m[None], a_m[None], x_s, a_s, model.level)
+        return m_ds @ y.reshape(-1), jnp.asarray(False)
+    from ._spectral_ewald import _read_padded, _real_rows
 
     params = _bed_parameters(scene, model, tolerance)
     box = scene.box
-    wave = _interpolate(x_m[None], a_m[None], cache["field"], params, box, model.level)[0]
+    wave = _read_padded(x_m[None], a_m[None], cache["field"], params, box, model.level)[0]
     # Real space: the bed spheres (their images within the cutoff) around the sphere.
     rho = -scene.separation(x_s - x_m)  # x_m - x_j, nearest image
     if params.real_cutoff > 0.5 * min(box) * (1.0 - 1e-12):
@@ -318,11 +354,20 @@ def _background(scene, cache, x_m, a_m, model, tolerance):
         index = jnp.tile(jnp.arange(scene.n_fixed), len(shifts))
     else:
         index = jnp.arange(scene.n_fixed)
+    # Only the nearest entries can be within the cutoff: room for twice the mean count
+    # (a random bed's density varies far less over the cutoff's ball), checked.
+    density = scene.n_fixed / math.prod(box)
+    room = max(64, math.ceil(2.0 * density * 4.0 * math.pi * params.real_cutoff**3 / 3.0))
+    r2 = jnp.sum(rho * rho, axis=-1)
+    crowded = jnp.sum(r2 < params.real_cutoff**2) > min(room, rho.shape[0])
+    if room < rho.shape[0]:
+        _, near = jax.lax.top_k(-jax.lax.stop_gradient(r2), room)
+        rho, index = rho[near], index[near]
     real = _real_rows(
         a_m[None], rho[None], jnp.ones((1, rho.shape[0]), bool), a_s[index][None],
         y[index][None], params, model.level, True,
     )[0]  # fmt: skip
-    return wave + real
+    return wave + real, crowded
 
 
 def _lubrication(position, radius, model, uniform):

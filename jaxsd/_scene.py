@@ -389,34 +389,51 @@ def _check_overlaps(centres: np.ndarray, radius: np.ndarray, names: list[str], b
     """Raise ValueError naming the first pair given twice or overlapping beyond tolerance
     (under the minimum image when ``box`` is given: across the boundary too).
 
-    O(N^2) memory in blocks of rows, fine for the bed sizes jaxsd is made for (N <= a few thousand).
+    The candidate pairs (centres closer than the largest two radii allow) come from a k-d
+    tree (``scipy.spatial.cKDTree``, periodic through ``boxsize``): O(N log N), so that
+    building a scene of 10^4 bed spheres takes milliseconds, not the seconds of all N^2
+    distances; each candidate is then tested exactly as before.
     """
+    from scipy.spatial import cKDTree
+
     count = len(centres)
-    for start in range(0, count, 512):
-        rows = slice(start, min(start + 512, count))
-        delta = centres[rows, None, :] - centres[None, :, :]
-        if box is not None:
-            delta -= np.asarray(box) * np.round(delta / np.asarray(box))
-        distance = np.linalg.norm(delta, axis=-1)
-        a_i, a_j = radius[rows, None], radius[None, :]
-        gap = 2.0 * distance / (a_i + a_j) - 2.0
-        upper = np.arange(count)[None, :] > np.arange(start, rows.stop)[:, None]
-        same = upper & (distance <= 1e-12 * (a_i + a_j))
-        if np.any(same):
-            i, j = np.argwhere(same)[0]
-            raise ValueError(
-                f"Scene: {names[start + i]} and {names[j]} are the same sphere (centre "
-                f"{centres[j].tolist()} given twice)"
-            )
-        over = upper & (gap < -OVERLAP_TOLERANCE)
-        if np.any(over):
-            i, j = np.argwhere(over)[0]
-            raise ValueError(
-                f"Scene: {names[start + i]} and {names[j]} overlap by {-gap[i, j]:.3g} radii "
-                f"(tolerance {OVERLAP_TOLERANCE:g}); centres {centres[start + i].tolist()} "
-                f"and {centres[j].tolist()}"
-                + ("" if box is None else f" (minimum image in the periodic box {list(box)})")
-            )
+    if count < 2:
+        return
+    reach = 2.0 * float(np.max(radius))
+    if box is None:
+        tree = cKDTree(centres)
+    else:
+        side = np.asarray(box, dtype=float)
+        wrapped = np.mod(centres, side)
+        wrapped = np.where(wrapped >= side, wrapped - side, wrapped)
+        tree = cKDTree(wrapped, boxsize=side)  # distances under the minimum image
+    pairs = tree.query_pairs(reach, output_type="ndarray")
+    if len(pairs) == 0:
+        return
+    pairs = pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))]  # row-major: the first pair first
+    i, j = pairs[:, 0], pairs[:, 1]
+    delta = centres[i] - centres[j]
+    if box is not None:
+        delta -= np.asarray(box) * np.round(delta / np.asarray(box))
+    distance = np.linalg.norm(delta, axis=-1)
+    a_i, a_j = radius[i], radius[j]
+    gap = 2.0 * distance / (a_i + a_j) - 2.0
+    same = distance <= 1e-12 * (a_i + a_j)
+    if np.any(same):
+        k = int(np.argmax(same))
+        raise ValueError(
+            f"Scene: {names[i[k]]} and {names[j[k]]} are the same sphere (centre "
+            f"{centres[j[k]].tolist()} given twice)"
+        )
+    over = gap < -OVERLAP_TOLERANCE
+    if np.any(over):
+        k = int(np.argmax(over))
+        raise ValueError(
+            f"Scene: {names[i[k]]} and {names[j[k]]} overlap by {-gap[k]:.3g} radii "
+            f"(tolerance {OVERLAP_TOLERANCE:g}); centres {centres[i[k]].tolist()} "
+            f"and {centres[j[k]].tolist()}"
+            + ("" if box is None else f" (minimum image in the periodic box {list(box)})")
+        )
 
 
 #: Why float32 is not the default (measured, tests/test_extremes.py::test_float32_*).

@@ -460,12 +460,17 @@ def _spread(position, radius, x, params, box, level):
 def _interpolate(position, radius, u, params, box, level):
     """(N, k) generalised velocities read from the grid velocity u (3, M_x, M_y, M_z):
     the transpose of :func:`_spread` times the cell volume h^3 (module docstring)."""
+    return _read_padded(position, radius, _unfold(u, params), params, box, level)
+
+
+def _read_padded(position, radius, padded, params, box, level):
+    """:func:`_interpolate` from the padded grid ``_unfold(u, params)`` (kept by a caller
+    that reads the same field many times)."""
     n = position.shape[0]
     p = params.support
     cell = math.prod(b / m for b, m in zip(box, params.grid, strict=True))
-    l0, l1 = _scaled_maps(level, params.sigma, u.dtype)
+    l0, l1 = _scaled_maps(level, params.sigma, padded.dtype)
     start, powers = _axis_factors(position, params, box, level)
-    padded = _unfold(u, params)
     zero = jnp.zeros((), start.dtype)
 
     def moments(args):

@@ -76,8 +76,10 @@ def test_truncated_cluster_error_falls_with_the_cluster():
     near = int(np.sum(np.linalg.norm(x - scene.mobile[0], axis=1) < 4.0))  # lubricated
     sizes = (near, (near + 16) // 2, 16)
     assert sizes[0] < sizes[1] < 16
-    errors = [_compare(scene, model, LocalSolve(neighbours=k, tolerance=1e-11))[1]
-              for k in sizes]  # fmt: skip
+    # No extrapolation in K: its 1/K law is the bulk bed's (benchmarks/README.md), not a
+    # 16-sphere cluster's.
+    errors = [_compare(scene, model, LocalSolve(neighbours=k, tolerance=1e-11,
+                                                extrapolate=False))[1] for k in sizes]  # fmt: skip
     assert errors[0] > errors[1] > errors[2] and errors[2] < 1e-9, (sizes, errors)
     assert errors[0] < 0.2  # the smallest cluster is still an approximation, not noise
 
@@ -91,7 +93,8 @@ def test_background_flow_is_the_ewald_cross_mobility(periodic_bed):
     model = StokesianDynamics(level="FTS")
     solver = LocalSolve(tolerance=1e-10)
     cache = solver.prepare(scene, model)
-    read = _background(scene, cache, jnp.asarray(start), jnp.asarray(1.0), model, 1e-10)
+    read, crowded = _background(scene, cache, jnp.asarray(start), jnp.asarray(1.0), model, 1e-10)
+    assert not bool(crowded)
     m_ds = scene.boundary.cross_mobility(
         jnp.asarray(start)[None], jnp.ones(1), jnp.asarray(x), jnp.ones(len(x)), "FTS"
     )

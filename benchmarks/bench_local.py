@@ -1,0 +1,229 @@
+"""One mobile sphere in a large still bed with ``jaxsd.LocalSolve`` (issue 17, case (a)).
+
+Run by hand (not a test), x64 on:
+
+    nice -n 10 python benchmarks/bench_local.py accuracy [--sizes 300 1000] [--levels FT]
+        [--neighbours 32 64 128 256]
+    nice -n 10 python benchmarks/bench_local.py speed [--sizes 100 300 1000 3000 10000]
+        [--levels FT FTS] [--neighbours 64]
+    nice -n 10 python benchmarks/bench_local.py trajectory [--sizes 10000] [--levels FT]
+
+Beds: ``benchmarks/bench_scaling.py``'s (``random_packing(N, 0.3, seed=0)``, periodic; above
+5000 spheres a periodic tiling of a random cell), flow (1, 0, 0), model
+``StokesianDynamics(level)`` (lubrication on), the mobile sphere of radius 1.
+
+* ``accuracy``: the mobile sphere at three points of the free space (``_free_points``), its
+  velocity and rotation by ``LocalSolve(neighbours=K)`` with and without the extrapolation
+  in K against ``DirectElimination`` (the exact elimination of the whole bed, dense:
+  N <= ~2000 on this machine), the largest component error relative to |U|.
+* ``speed``: per (N, level) in a fresh subprocess: the first ``jaxsd.velocities`` call
+  (compilation, the bed's preparation: conjugate gradients on the spectral Ewald far field
+  at 1e-8, and one solve), then the best of 5 calls at other free points (wall and CPU
+  time; the scenes built beforehand, their mean construction time, validation included,
+  reported apart), the still bed's CG steps, the peak RSS.
+* ``trajectory``: ``jaxsd.simulate`` from the free point nearest the cell's upstream face
+  (x < L / 4) until the sphere crosses x = x0 + L (``CrossPlane``: through the whole cell)
+  or t1 = 200 (the flow's speed is 1), Tsit5, the default tolerances; wall time, steps,
+  result.
+
+Rows are appended to ``--json`` (default ``benchmarks/local.json``).
+"""
+
+from __future__ import annotations
+
+import argparse
+import itertools
+import json
+import os
+import platform
+import resource
+import subprocess
+import sys
+import time
+
+import numpy as np
+
+HERE = os.path.dirname(os.path.abspath(__file__))
+sys.path.insert(0, HERE)
+
+
+def _free_points(fixed, box, count=3, seed=0):
+    """Up to three starting points among 4000 random ones: the free point of the smallest
+    gap above 0.05 (a sphere lubricated by the bed), the median gap among the free points,
+    the largest gap (gaps: surface distance to the nearest bed sphere, radius 1)."""
+    from scipy.spatial import cKDTree
+
+    box = np.asarray(box, dtype=float)
+    points = np.random.default_rng(seed).uniform(0.0, 1.0, (4000, 3)) * box
+    gap, _ = cKDTree(np.mod(fixed, box), boxsize=box).query(points)
+    gap = gap - 2.0
+    free = np.flatnonzero(gap > 0.05)
+    order = free[np.argsort(gap[free])]
+    picks = [order[0], order[len(order) // 2], order[-1]][:count]
+    return [points[i] for i in picks], [float(gap[i]) for i in picks]
+
+
+def _setup():
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    import jaxsd
+
+    return jaxsd
+
+
+def accuracy(args):
+    from bench_scaling import packing_for
+
+    jaxsd = _setup()
+    rows = []
+    for n in args.sizes:
+        fixed, box, _ = packing_for(n)
+        points, gaps = _free_points(fixed, box)
+        for level in args.levels:
+            model = jaxsd.StokesianDynamics(level=level)
+            for point, gap in zip(points, gaps, strict=True):
+                scene = jaxsd.Scene(mobile=point[None], fixed=fixed, radius=1.0,
+                                    flow=(1.0, 0.0, 0.0), box=box)  # fmt: skip
+                ref = jaxsd.velocities(scene, model=model, constraint=jaxsd.DirectElimination())
+                u, w = np.asarray(ref.velocity)[0], np.asarray(ref.angular_velocity)[0]
+                size = float(np.linalg.norm(u))
+                for k, extrapolate in itertools.product(args.neighbours, (True, False)):
+                    solver = jaxsd.LocalSolve(neighbours=k, extrapolate=extrapolate)
+                    out = jaxsd.velocities(scene, model=model, constraint=solver)
+                    du = float(np.max(np.abs(np.asarray(out.velocity)[0] - u))) / size
+                    dw = float(np.max(np.abs(np.asarray(out.angular_velocity)[0] - w))) / size
+                    row = dict(case="accuracy", n=n, level=level, gap=gap, neighbours=k,
+                               extrapolate=extrapolate, speed=size, error_u=du,
+                               error_omega=dw)  # fmt: skip
+                    rows.append(row)
+                    print(json.dumps(row), flush=True)
+    return rows
+
+
+def _maxrss_gib():
+    return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2**20
+
+
+def speed_worker(n, level, k):
+    from bench_scaling import packing_for
+
+    jaxsd = _setup()
+    import jax
+
+    fixed, box, _ = packing_for(n)
+    points, _ = _free_points(fixed, box, count=3)
+    more, _ = _free_points(fixed, box, count=3, seed=1)
+    model = jaxsd.StokesianDynamics(level=level)
+    solver = jaxsd.LocalSolve(neighbours=k)
+
+    def scene_at(p):
+        return jaxsd.Scene(mobile=p[None], fixed=fixed, radius=1.0, flow=(1.0, 0.0, 0.0), box=box)
+
+    start = time.perf_counter()
+    out = jaxsd.velocities(scene_at(points[0]), model=model, constraint=solver)
+    jax.block_until_ready(out.velocity)
+    first = time.perf_counter() - start
+    begin = time.perf_counter()
+    scenes = [scene_at(p) for p in [*points[1:], *more]]
+    build = (time.perf_counter() - begin) / len(scenes)
+    best = (float("inf"), float("inf"))
+    for scene in scenes:
+        wall, cpu = time.perf_counter(), time.process_time()
+        out = jaxsd.velocities(scene, model=model, constraint=solver)
+        jax.block_until_ready(out.velocity)
+        best = min(best, (time.perf_counter() - wall, time.process_time() - cpu))
+    return dict(case="speed", n=n, level=level, neighbours=k, first_s=first,
+                evaluation_s=best[0], evaluation_cpu_s=best[1], scene_build_s=build,
+                bed_cg_steps=int(out.iterations), bed_residual=float(out.residual),
+                peak_rss_gib=_maxrss_gib(), load=os.getloadavg()[0])  # fmt: skip
+
+
+def trajectory_worker(n, level, k):
+    from bench_scaling import packing_for
+
+    jaxsd = _setup()
+    import jax
+
+    fixed, box, _ = packing_for(n)
+    points, _ = _free_points(fixed, box, count=3)
+    from scipy.spatial import cKDTree
+
+    candidates = np.random.default_rng(2).uniform(0.0, 1.0, (20000, 3)) * np.asarray(box)
+    candidates = candidates[candidates[:, 0] < 0.25 * box[0]]
+    gap, _ = cKDTree(np.mod(fixed, box), boxsize=box).query(candidates)
+    start_point = candidates[np.argmax(gap - 2.0 > 0.1)]
+    scene = jaxsd.Scene(mobile=start_point[None], fixed=fixed, radius=1.0, flow=(1.0, 0.0, 0.0),
+                        box=box)  # fmt: skip
+    stop = jaxsd.CrossPlane(x=float(start_point[0] + box[0]))
+    solver = jaxsd.LocalSolve(neighbours=k)
+    model = jaxsd.StokesianDynamics(level=level)
+    begin, cpu = time.perf_counter(), time.process_time()
+    traj = jaxsd.simulate(scene, t1=200.0, model=model, constraint=solver, stop=stop,
+                          max_steps=20000)  # fmt: skip
+    jax.block_until_ready(traj.position)
+    wall, cpu = time.perf_counter() - begin, time.process_time() - cpu
+    end = np.asarray(traj.position[-1, 0])
+    return dict(case="trajectory", n=n, level=level, neighbours=k, box=list(box),
+                start=[float(v) for v in start_point], end=[float(v) for v in end],
+                t_end=float(traj.ts[-1]), steps=int(traj.num_steps), result=str(traj.result),
+                wall_s=wall, cpu_s=cpu, peak_rss_gib=_maxrss_gib(),
+                load=os.getloadavg()[0])  # fmt: skip
+
+
+def main():
+    parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    parser.add_argument("case", choices=["accuracy", "speed", "trajectory"])
+    parser.add_argument("--sizes", type=int, nargs="+", default=None)
+    parser.add_argument("--levels", nargs="+", default=None)
+    parser.add_argument("--neighbours", type=int, nargs="+", default=None)
+    parser.add_argument("--json", default=os.path.join(HERE, "local.json"))
+    parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
+    args = parser.parse_args()
+    defaults = dict(accuracy=([300, 1000], ["FT"], [32, 64, 128, 256]),
+                    speed=([100, 300, 1000, 3000, 10000], ["FT", "FTS"], [64]),
+                    trajectory=([10000], ["FT"], [64]))  # fmt: skip
+    sizes, levels, neighbours = defaults[args.case]
+    args.sizes = args.sizes or sizes
+    args.levels = args.levels or levels
+    args.neighbours = args.neighbours or neighbours
+    if args.worker:
+        work = speed_worker if args.case == "speed" else trajectory_worker
+        print("ROW " + json.dumps(work(args.sizes[0], args.levels[0], args.neighbours[0])))
+        return
+    date = time.strftime("%Y-%m-%d %H:%M UTC", time.gmtime())
+    meta = dict(machine=platform.machine(), node=platform.node(), cpus=os.cpu_count(), date=date,
+                argv=sys.argv[1:])  # fmt: skip
+    runs = []
+    if os.path.exists(args.json):
+        with open(args.json) as f:
+            runs = json.load(f)["runs"]
+    run = dict(meta, rows=[])
+    runs.append(run)
+
+    def save(row):  # after every row: a long sweep stopped half-way keeps what it measured
+        run["rows"].append(row)
+        with open(args.json, "w") as f:
+            json.dump(dict(runs=runs), f, indent=1)
+
+    if args.case == "accuracy":
+        for row in accuracy(args):
+            save(row)
+        return
+    for level in args.levels:
+        for k in args.neighbours:
+            for n in args.sizes:
+                cmd = [sys.executable, __file__, args.case, "--worker", "--sizes", str(n),
+                       "--levels", level, "--neighbours", str(k)]  # fmt: skip
+                done = subprocess.run(cmd, capture_output=True, text=True)
+                lines = [ln for ln in done.stdout.splitlines() if ln.startswith("ROW ")]
+                if not lines:
+                    print(done.stderr[-3000:], file=sys.stderr)
+                    continue
+                row = json.loads(lines[-1][4:])
+                save(row)
+                print(json.dumps(row), flush=True)
+
+
+if __name__ == "__main__":
+    main()
