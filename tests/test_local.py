@@ -55,6 +55,7 @@ def _compare(scene, model, constraint):
     return out, du, dw / scale, dg
 
 
+@pytest.mark.tier2
 @pytest.mark.parametrize("level", ["FTS"])
 def test_whole_bed_cluster_is_the_direct_elimination_unbounded(level):
     """K = every bed sphere: the Schur complement is the direct elimination's, and the
@@ -67,6 +68,7 @@ def test_whole_bed_cluster_is_the_direct_elimination_unbounded(level):
     assert du < 1e-9 and dw < 1e-9 and dg < 1e-8, (du, dw, dg)
 
 
+@pytest.mark.tier2
 def test_truncated_cluster_error_falls_with_the_cluster():
     """Fewer bed spheres in the cluster: an approximation whose error falls as the
     cluster grows (a 16-sphere cluster in unbounded fluid; not a bound, a direction)."""
@@ -141,6 +143,7 @@ def test_refuses_what_it_does_not_model(periodic_bed):
         LocalSolve(tolerance=0.0)
 
 
+@pytest.mark.tier2
 def test_lubrication_partner_outside_the_cluster(periodic_bed):
     """A cluster too small to hold every bed sphere within the lubrication range: flagged
     (``converged`` False; with the default ``throw=True`` the same flag raises, as for
