@@ -381,6 +381,7 @@ def animate_trajectory(
     ]
     trails = [ax.plot([], [], color=colors[k], lw=1.5, zorder=3)[0] for k in range(n)]
     label = ax.text(0.02, 0.97, "", transform=ax.transAxes, va="top")
+    moving_artists = [*spheres, *trails, label, *fixed_patches.values()]
 
     def update(frame):
         for k in range(n):
@@ -392,9 +393,36 @@ def animate_trajectory(
             for index, patch in fixed_patches.items():
                 patch.center = (centres[index, i], centres[index, j])
         label.set_text(f"t = {ts[frame]:.3g}")
-        return [*spheres, *trails, label, *fixed_patches.values()]
+        return moving_artists
 
-    animation = matplotlib.animation.FuncAnimation(figure, update, frames=picks, blit=False)
     path.parent.mkdir(parents=True, exist_ok=True)
+    if isinstance(writer, matplotlib.animation.PillowWriter):
+        _write_gif(figure, ax, moving_artists, update, picks, path, fps)
+        return path
+    animation = matplotlib.animation.FuncAnimation(figure, update, frames=picks, blit=False)
     animation.save(str(path), writer=writer, dpi=dpi)
     return path
+
+
+def _write_gif(figure, ax, moving_artists, update, picks, path: Path, fps: int) -> None:
+    """The GIF frames by blitting: the still part (axes, ticks, bed, faint paths) is drawn
+    once, each frame draws only the moving artists over a copy of it. A full redraw per
+    frame (what ``FuncAnimation.save`` does) spends most of its time laying out the tick
+    labels again: ~0.1 s a frame, 12 s for 120 frames, against ~1 s in all this way."""
+    from matplotlib.backends.backend_agg import FigureCanvasAgg
+    from PIL import Image
+
+    canvas = FigureCanvasAgg(figure)
+    for artist in moving_artists:
+        artist.set_animated(True)
+    canvas.draw()
+    still = canvas.copy_from_bbox(figure.bbox)
+    images = []
+    for frame in picks:
+        update(frame)
+        canvas.restore_region(still)
+        for artist in moving_artists:
+            ax.draw_artist(artist)
+        images.append(Image.fromarray(np.asarray(canvas.buffer_rgba())).convert("RGB"))
+    images[0].save(path, save_all=True, append_images=images[1:], duration=int(1000 / fps),
+                   loop=0)  # fmt: skip

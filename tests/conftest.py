@@ -181,7 +181,18 @@ TIER2_FOURTH = {
     "test_types.py": ["test_user_stop_condition_in_simulate"],
     "test_resistance.py": ["test_pairs_argument_and_diagnostics"],
 }
-for _file, _names in (*TIER2_MORE.items(), *TIER2_THIRD.items(), *TIER2_FOURTH.items()):
+# TIER2_FIFTH: a quiet fresh-cache run of 2026-12-18 (687 passed in 5 min 7 s, load ~2.8):
+# four standalone checks of 10-15 s each, whose feature keeps a first-tier check (the sweep
+# fixture's runs; the box-modulo positions; the table's C1 switches; the unconverged flag).
+TIER2_FIFTH = {
+    "test_dynamics.py": ["test_batch_in_groups_equals_the_vmapped_batch"],
+    "test_periodic.py": ["test_a_mobile_sphere_crosses_several_cells_on_a_continuous_path"],
+    "test_twobody_table.py": ["test_vmap_jit_and_broadcasting_agree"],
+    "test_iterative.py": ["test_warm_start_from_the_previous_solution"],
+}
+for _file, _names in (
+    *TIER2_MORE.items(), *TIER2_THIRD.items(), *TIER2_FOURTH.items(), *TIER2_FIFTH.items()
+):  # fmt: skip
     TIER2.setdefault(_file, set()).update(_names)
 
 

@@ -105,8 +105,10 @@ def test_background_flow_is_the_ewald_cross_mobility(periodic_bed):
 
 
 @pytest.mark.tier2
-@pytest.mark.parametrize("level", ["FTS"])
+@pytest.mark.parametrize("level", ["FT"])
 def test_whole_bed_ewald_cluster_is_the_direct_elimination_periodic(periodic_bed, level):
+    """The periodic counterpart at FT (FTS compiles 2-3x longer; its own formulas are
+    checked unbounded above and in the background-flow read)."""
     x, box, start, *_ = periodic_bed
     scene = jaxsd.Scene(mobile=start[None], fixed=x, radius=1.0, flow=FLOW, box=box)
     model = StokesianDynamics(level=level)
@@ -121,7 +123,7 @@ def test_simulate_with_the_local_solve(periodic_bed):
     the whole bed (both adaptive, rtol 1e-8)."""
     x, box, start, *_ = periodic_bed
     scene = jaxsd.Scene(mobile=start[None], fixed=x, radius=1.0, flow=FLOW, box=box)
-    model = StokesianDynamics(level="FT")
+    model = StokesianDynamics(level="F")  # the plumbing, not the level: the cheapest
     options = dict(model=model, t1=0.5, rtol=1e-8, atol=1e-8)
     ref = jaxsd.simulate(scene, **options)
     local = jaxsd.simulate(scene, constraint=LocalSolve(neighbours=len(x), tolerance=1e-10,
