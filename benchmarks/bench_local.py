@@ -23,8 +23,8 @@ Beds: ``benchmarks/bench_scaling.py``'s (``random_packing(N, 0.3, seed=0)``, per
   reported apart), the still bed's CG steps, the peak RSS.
 * ``trajectory``: ``jaxsd.simulate`` from the free point nearest the cell's upstream face
   (x < L / 4) until the sphere crosses x = x0 + L (``CrossPlane``: through the whole cell)
-  or t1 = 200 (the flow's speed is 1), Tsit5, the default tolerances; wall time, steps,
-  result.
+  or t1 = 200 (the flow's speed is 1), Tsit5, the default tolerances, the contact model
+  of experiments E6 and E7 (``Repulsion(60 pi, 1e-4)``); wall time, steps, result.
 
 Rows are appended to ``--json`` (default ``benchmarks/local.json``).
 """
@@ -158,15 +158,20 @@ def trajectory_worker(n, level, k):
     stop = jaxsd.CrossPlane(x=float(start_point[0] + box[0]))
     solver = jaxsd.LocalSolve(neighbours=k)
     model = jaxsd.StokesianDynamics(level=level)
+    # The contact model of experiments E6 and E7: without one, FT + lubrication lets a
+    # sphere pressed against a bed sphere creep into it below the lubrication cutoff (a
+    # run of 2026-12-18 ended in Result.overlap after 69 steps).
+    contact = jaxsd.Repulsion(60.0 * np.pi, 1e-4)
     begin, cpu = time.perf_counter(), time.process_time()
     traj = jaxsd.simulate(scene, t1=200.0, model=model, constraint=solver, stop=stop,
-                          max_steps=20000)  # fmt: skip
+                          max_steps=20000, contact=contact)  # fmt: skip
     jax.block_until_ready(traj.position)
     wall, cpu = time.perf_counter() - begin, time.process_time() - cpu
     end = np.asarray(traj.position[-1, 0])
     return dict(case="trajectory", n=n, level=level, neighbours=k, box=list(box),
                 start=[float(v) for v in start_point], end=[float(v) for v in end],
                 t_end=float(traj.ts[-1]), steps=int(traj.num_steps), result=str(traj.result),
+                contact="Repulsion(60 pi, 1e-4)",
                 wall_s=wall, cpu_s=cpu, peak_rss_gib=_maxrss_gib(),
                 load=os.getloadavg()[0])  # fmt: skip
 

@@ -217,6 +217,13 @@ class AbstractConstraint(eqx.Module):
         converge (``Result.unconverged``); False: the method's own stop rule stands."""
         return False
 
+    def for_scene(self, scene, model) -> AbstractConstraint:
+        """This strategy as it should run on ``scene``, chosen before anything is traced
+        (default: itself). :class:`jaxsd.LocalSolve` sizes its bed's neighbour list from
+        a concrete bed here, so that the preparation under ``jit`` does not take the
+        hard-sphere bound."""
+        return self
+
     def memory_estimate(self, scene, model, batch: int = 1) -> int | None:
         """Bytes the method's dense matrices need at their peak for ``scene`` (``batch``
         evaluations at once, as in :func:`jaxsd.simulate_batch`); None: no estimate (a

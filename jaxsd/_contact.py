@@ -186,6 +186,9 @@ class WithContact(AbstractConstraint):
     def memory_estimate(self, scene, model, batch=1):
         return self.inner.memory_estimate(scene, model, batch)
 
+    def for_scene(self, scene, model):
+        return WithContact(self.inner.for_scene(scene, model), self.contact)
+
     def solve(self, cache, scene, mobile, t, model, guess=None) -> ConstraintSolution:
         load = scene.external_force + self.contact.force(scene, mobile, t)
         loaded = eqx.tree_at(lambda s: s.external_force, scene, load)

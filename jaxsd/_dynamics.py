@@ -451,6 +451,7 @@ def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, sa
                         f"diffrax.ForwardMode()), got {adjoint!r}")  # fmt: skip
     check_size_ratios(scene, model, "simulate")
     check_box(scene, model, "simulate")
+    constraint = constraint.for_scene(scene, model)
     return _Config(
         model=model,
         constraint=constraint,

@@ -48,10 +48,16 @@ and the real-space pairs): independent of the bed size but for the O(N) selectio
 preparation costs one matrix-free solve of the bed (tens to hundreds of far-field
 products) and its field on the grid. Only for one mobile sphere in a still bed
 (``IterativeSolve`` for several, or for a bed with a prescribed motion).
+
+The preparation is traced inside the compiled solve (``simulate``, ``velocities``), where
+the bed's positions are tracers and the real-space neighbour list would need the
+hard-sphere bound on its room; ``for_scene`` measures the room from the concrete bed
+before tracing instead (the bed is still, so it holds for the whole run).
 """
 
 from __future__ import annotations
 
+import dataclasses
 import math
 
 import equinox as eqx
@@ -147,6 +153,24 @@ class LocalSolve(AbstractConstraint):
     throw: bool = eqx.field(static=True, default=True)
     ewald_cluster: bool = eqx.field(static=True, default=False)
     extrapolate: bool = eqx.field(static=True, default=True)
+    # (cell capacity, neighbours per sphere) of the still bed's real-space list, measured
+    # by ``for_scene`` from the concrete bed; None: measured where the bed is concrete,
+    # the hard-sphere bound (~3x at phi = 0.3) where it is traced.
+    _room: tuple | None = eqx.field(static=True, default=None, repr=False)
+
+    def for_scene(self, scene, model):
+        """Measure the still bed's neighbour-list room from the concrete bed, for the
+        preparation that ``simulate`` and ``velocities`` trace (module docstring)."""
+        from ._neighbours import measured_room
+        from ._scene import _is_concrete
+
+        if self._room is not None or isinstance(scene.boundary, Unbounded):
+            return self
+        if not model.interactions or not _is_concrete(scene.fixed, scene.radius):
+            return self
+        params = _bed_parameters(scene, model, self.tolerance)
+        room = measured_room(scene.fixed, params.real_cutoff, scene.box)
+        return dataclasses.replace(self, _room=room)
 
     def __check_init__(self):
         for name in ("neighbours", "max_steps"):
@@ -193,7 +217,7 @@ class LocalSolve(AbstractConstraint):
             out.update(y=v_s / (scale * scale), iterations=jnp.asarray(0),
                        residual=jnp.asarray(0.0))  # fmt: skip
             return out
-        operator, params = _bed_operator(scene, model, self.tolerance)
+        operator, params = _bed_operator(scene, model, self.tolerance, self._room)
 
         def scaled(z):
             return operator((z / scale).reshape(-1)).reshape(m, k) / scale
@@ -316,7 +340,7 @@ def _bed_parameters(scene, model, tolerance):
     return params
 
 
-def _bed_operator(scene, model, tolerance):
+def _bed_operator(scene, model, tolerance, room=None):
     """The still bed's far-field operator (``_farfield.farfield_operator``) and its
     spectral Ewald parameters (None in unbounded fluid)."""
     from ._farfield import farfield_operator
@@ -325,9 +349,11 @@ def _bed_operator(scene, model, tolerance):
     params = _bed_parameters(scene, model, tolerance)
     if params is None:
         return farfield_operator(x_s, a_s, None, model.level), None
+    cells, per = (None, None) if room is None else room
     operator = farfield_operator(
         x_s, a_s, scene.box, model.level, tolerance=params.tolerance,
         radius_max=float(scene.boundary.radius_max), real_cutoff=params.real_cutoff,
+        cell_capacity=cells, max_neighbours=per,
     )  # fmt: skip
     return operator, params
 

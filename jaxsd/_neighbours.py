@@ -190,6 +190,32 @@ def _measure(position, cutoff, box, cells):
     return int(np.bincount(flat, minlength=math.prod(cells)).max())
 
 
+def _room(position, cutoff, box, cells, reach, cell_capacity, max_neighbours, chunk):
+    """(cell_capacity, max_neighbours): the given ones, or measured from the concrete
+    positions with a margin (25% + 2 per cell, 25% + 4 per sphere), within their bounds."""
+    n = position.shape[0]
+    if cell_capacity is None:
+        cell_capacity = max(1, math.ceil(1.25 * _measure(position, cutoff, box, cells)) + 2)
+    stencil = math.prod(2 * r + 1 for r in reach)
+    cell_capacity = int(min(cell_capacity, max(n, 1)))
+    if max_neighbours is None:
+        probe = _build_jit(position, cutoff, box, cells, reach, cell_capacity,
+                           stencil * cell_capacity, chunk)  # fmt: skip
+        most = int(jnp.max(probe[2])) if n else 0
+        max_neighbours = max(1, math.ceil(1.25 * most) + 4)
+    return cell_capacity, int(min(max_neighbours, max(1, stencil * cell_capacity)))
+
+
+def measured_room(position, cutoff: float, box) -> tuple[int, int]:
+    """(cell_capacity, max_neighbours) that :func:`neighbour_list` would choose for these
+    concrete positions in a periodic ``box``: to pass to a later build of the same
+    positions under ``jit``, where only the hard-sphere bounds (several times larger in a
+    loose packing) are known otherwise."""
+    box = tuple(float(b) for b in box)
+    cells, reach = cell_grid(box, float(cutoff))
+    return _room(jnp.asarray(position), float(cutoff), box, cells, reach, None, None, 256)
+
+
 def neighbour_list(
     position,
     cutoff: float,
@@ -241,22 +267,14 @@ def neighbour_list(
             cells = _unbounded_cells(np.asarray(position), cutoff, 4 * position.shape[0] + 8)
         cells = tuple(int(c) for c in cells)
         reach = (1, 1, 1)
-    n = position.shape[0]
     if cell_capacity is None or max_neighbours is None:
         if not concrete:
             raise ValueError(
                 "traced positions need max_neighbours= and cell_capacity= (static shapes)"
             )
-    if cell_capacity is None:
-        cell_capacity = max(1, math.ceil(1.25 * _measure(position, cutoff, box, cells)) + 2)
-    stencil = math.prod(2 * r + 1 for r in reach)
-    cell_capacity = int(min(cell_capacity, max(n, 1)))
-    if max_neighbours is None:
-        probe = _build_jit(position, cutoff, box, cells, reach, cell_capacity,
-                           stencil * cell_capacity, chunk)  # fmt: skip
-        most = int(jnp.max(probe[2])) if n else 0
-        max_neighbours = max(1, math.ceil(1.25 * most) + 4)
-    max_neighbours = int(min(max_neighbours, max(1, stencil * cell_capacity)))
+    cell_capacity, max_neighbours = _room(
+        position, cutoff, box, cells, reach, cell_capacity, max_neighbours, chunk
+    )
     index, image, count, overflow = _build_jit(
         position, cutoff, box, cells, reach, cell_capacity, max_neighbours, chunk
     )

@@ -155,6 +155,7 @@ def velocities(
         )
     if contact is not None:
         constraint = WithContact(constraint, contact)
+    constraint = constraint.for_scene(scene, model)
     check_memory("velocities", scene, model, constraint)
     guess = None if guess is None else jnp.asarray(guess, dtype=float)
     # A number stays on the host (NumPy): jnp.asarray would dispatch a conversion on every

@@ -158,3 +158,48 @@ def test_lubrication_partner_outside_the_cluster(periodic_bed):
     near = int(np.sum(np.linalg.norm(x - scene.mobile[0], axis=1) < 4.0))
     out = jaxsd.velocities(scene, model=model, constraint=LocalSolve(neighbours=near, throw=False))
     assert bool(out.converged)
+
+
+def test_for_scene_measures_the_still_beds_room(periodic_bed):
+    """The room the preparation's neighbour list gets under jit: measured from the
+    concrete bed (what ``neighbour_list`` chooses for it), not the hard-sphere bound;
+    left alone in unbounded fluid and for a traced bed."""
+    import jax
+
+    from jaxsd._local import _bed_parameters
+    from jaxsd._neighbours import neighbour_list
+    from jaxsd._spectral_ewald import _hard_sphere_capacities
+
+    x, box, start, *_ = periodic_bed
+    scene = jaxsd.Scene(mobile=start[None], fixed=x, radius=1.0, flow=FLOW, box=box)
+    model = StokesianDynamics(level="FT")
+    solver = LocalSolve().for_scene(scene, model)
+    params = _bed_parameters(scene, model, solver.tolerance)
+    cells, per = solver._room
+    assert per == neighbour_list(x, params.real_cutoff, box).index.shape[1]
+    hard_cells, hard_per = _hard_sphere_capacities(params, box, 1.0, 1.0, len(x))
+    assert cells <= hard_cells and per < hard_per  # loose at phi = 0.2 (cells: <= n both)
+    assert solver.for_scene(scene, model) is solver  # measured once
+    unbounded = jaxsd.Scene(mobile=start[None], fixed=x, radius=1.0, flow=FLOW)
+    assert LocalSolve().for_scene(unbounded, model)._room is None
+
+    def traced(fixed):
+        bed = jaxsd.Scene(mobile=start[None], fixed=fixed, radius=1.0, flow=FLOW, box=box)
+        return LocalSolve().for_scene(bed, model)._room is None
+
+    assert jax.jit(lambda f: jnp.asarray(traced(f)))(jnp.asarray(x))
+
+
+@pytest.mark.tier2
+def test_measured_room_gives_the_hard_sphere_rooms_answer(periodic_bed):
+    """The preparation with the measured room (``for_scene``) equals the one with the
+    hard-sphere room: the same pairs, only less padding."""
+    from jaxsd._velocities import _prepare
+
+    x, box, start, *_ = periodic_bed
+    scene = jaxsd.Scene(mobile=start[None], fixed=x, radius=1.0, flow=FLOW, box=box)
+    model = StokesianDynamics(level="F")
+    loose = _prepare(scene, model, LocalSolve(tolerance=1e-10))
+    tight = _prepare(scene, model, LocalSolve(tolerance=1e-10).for_scene(scene, model))
+    y_loose, y_tight = np.asarray(loose["y"]), np.asarray(tight["y"])
+    assert np.max(np.abs(y_tight - y_loose)) < 1e-9 * np.max(np.abs(y_loose))
