@@ -21,10 +21,13 @@ Beds: ``benchmarks/bench_scaling.py``'s (``random_packing(N, 0.3, seed=0)``, per
   at 1e-8, and one solve), then the best of 5 calls at other free points (wall and CPU
   time; the scenes built beforehand, their mean construction time, validation included,
   reported apart), the still bed's CG steps, the peak RSS.
-* ``trajectory``: ``jaxsd.simulate`` from the free point nearest the cell's upstream face
-  (x < L / 4) until the sphere crosses x = x0 + L (``CrossPlane``: through the whole cell)
-  or t1 = 200 (the flow's speed is 1), Tsit5, the default tolerances, the contact model
-  of experiments E6 and E7 (``Repulsion(60 pi, 1e-4)``); wall time, steps, result.
+* ``trajectory``: ``jaxsd.simulate`` of a sphere of radius 0.3 (a_p / a_bed = 0.3, in
+  E7's range; one of radius 1 is held at the first constriction) from a free point in the
+  cell's upstream quarter (x < L / 4) until it crosses x = x0 + L (``CrossPlane``: through
+  the whole cell), is slower than 0.02 for 10 time units (``Trapped``: held, as in E7) or
+  t1 = 200 (the flow's speed is 1); Tsit5, the default tolerances, the contact model of
+  experiments E6 and E7 (``Repulsion(60 pi, 1e-4)``); wall time, steps, result, the stop
+  that ended it and the end point's gap to the nearest bed sphere.
 
 Rows are appended to ``--json`` (default ``benchmarks/local.json``).
 """
@@ -139,7 +142,7 @@ def speed_worker(n, level, k):
                 peak_rss_gib=_maxrss_gib(), load=os.getloadavg()[0])  # fmt: skip
 
 
-def trajectory_worker(n, level, k):
+def trajectory_worker(n, level, k, mobile_radius=0.3):
     from bench_scaling import packing_for
 
     jaxsd = _setup()
@@ -152,10 +155,12 @@ def trajectory_worker(n, level, k):
     candidates = np.random.default_rng(2).uniform(0.0, 1.0, (20000, 3)) * np.asarray(box)
     candidates = candidates[candidates[:, 0] < 0.25 * box[0]]
     gap, _ = cKDTree(np.mod(fixed, box), boxsize=box).query(candidates)
-    start_point = candidates[np.argmax(gap - 2.0 > 0.1)]
-    scene = jaxsd.Scene(mobile=start_point[None], fixed=fixed, radius=1.0, flow=(1.0, 0.0, 0.0),
-                        box=box)  # fmt: skip
-    stop = jaxsd.CrossPlane(x=float(start_point[0] + box[0]))
+    start_point = candidates[np.argmax(gap - 1.0 - mobile_radius > 0.1)]
+    radius = np.concatenate([[mobile_radius], np.ones(len(fixed))])
+    scene = jaxsd.Scene(mobile=start_point[None], fixed=fixed, radius=radius,
+                        flow=(1.0, 0.0, 0.0), box=box)  # fmt: skip
+    # E7's stops: through the cell (passed), or slower than 0.02 for 10 time units (held).
+    stop = (jaxsd.CrossPlane(x=float(start_point[0] + box[0])), jaxsd.Trapped(0.02, 10.0))
     solver = jaxsd.LocalSolve(neighbours=k)
     model = jaxsd.StokesianDynamics(level=level)
     # The contact model of experiments E6 and E7: without one, FT + lubrication lets a
@@ -167,10 +172,15 @@ def trajectory_worker(n, level, k):
                           max_steps=20000, contact=contact)  # fmt: skip
     jax.block_until_ready(traj.position)
     wall, cpu = time.perf_counter() - begin, time.process_time() - cpu
-    end = np.asarray(traj.position[-1, 0])
+    ok = np.isfinite(np.asarray(traj.ts))
+    end = np.asarray(traj.position[ok][-1, 0])
+    end_gap = float(cKDTree(np.mod(fixed, box), boxsize=box).query(np.mod(end, box))[0]) - 1.0
     return dict(case="trajectory", n=n, level=level, neighbours=k, box=list(box),
+                mobile_radius=mobile_radius, event=int(traj.event),
+                end_gap=end_gap - mobile_radius,
                 start=[float(v) for v in start_point], end=[float(v) for v in end],
-                t_end=float(traj.ts[-1]), steps=int(traj.num_steps), result=str(traj.result),
+                t_end=float(np.asarray(traj.ts)[ok][-1]), steps=int(traj.num_steps),
+                result=str(traj.result),
                 contact="Repulsion(60 pi, 1e-4)",
                 wall_s=wall, cpu_s=cpu, peak_rss_gib=_maxrss_gib(),
                 load=os.getloadavg()[0])  # fmt: skip

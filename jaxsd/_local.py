@@ -57,7 +57,9 @@ before tracing instead (the bed is still, so it holds for the whole run).
 
 from __future__ import annotations
 
+import collections
 import dataclasses
+import hashlib
 import math
 
 import equinox as eqx
@@ -79,6 +81,10 @@ from ._constraint import (
 from ._mobility import grand_mobility, self_mobility_block
 
 __all__ = ["LocalSolution", "LocalSolve"]
+
+#: Measured neighbour-list rooms of recent beds (``LocalSolve.for_scene``).
+_ROOMS: collections.OrderedDict = collections.OrderedDict()
+_ROOMS_SIZE = 16
 
 #: Default number of bed spheres in the mobile sphere's cluster (benchmarks/README.md,
 #: "One sphere in a large bed": the error against K).
@@ -169,7 +175,17 @@ class LocalSolve(AbstractConstraint):
         if not model.interactions or not _is_concrete(scene.fixed, scene.radius):
             return self
         params = _bed_parameters(scene, model, self.tolerance)
-        room = measured_room(scene.fixed, params.real_cutoff, scene.box)
+        # Measuring builds the bed's list (~0.1 s at 10^3 spheres): once per bed, so that
+        # a loop of velocities calls on one bed pays only this hash.
+        fixed = np.ascontiguousarray(np.asarray(scene.fixed))
+        key = (params.real_cutoff, scene.box, fixed.shape, fixed.dtype.str,
+               hashlib.blake2b(fixed.tobytes(), digest_size=16).digest())  # fmt: skip
+        room = _ROOMS.get(key)
+        if room is None:
+            room = measured_room(fixed, params.real_cutoff, scene.box)
+            _ROOMS[key] = room
+            while len(_ROOMS) > _ROOMS_SIZE:
+                _ROOMS.popitem(last=False)
         return dataclasses.replace(self, _room=room)
 
     def __check_init__(self):
