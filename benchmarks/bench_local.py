@@ -7,6 +7,7 @@ Run by hand (not a test), x64 on:
     nice -n 10 python benchmarks/bench_local.py speed [--sizes 100 300 1000 3000 10000]
         [--levels FT FTS] [--neighbours 64]
     nice -n 10 python benchmarks/bench_local.py trajectory [--sizes 10000] [--levels FT]
+    python benchmarks/bench_local.py plot    # benchmarks/figures/local.png from the JSON
 
 Beds: ``benchmarks/bench_scaling.py``'s (``random_packing(N, 0.3, seed=0)``, periodic; above
 5000 spheres a periodic tiling of a random cell), flow (1, 0, 0), model
@@ -186,15 +187,65 @@ def trajectory_worker(n, level, k, mobile_radius=0.3):
                 load=os.getloadavg()[0])  # fmt: skip
 
 
+def plot(json_path, path):
+    """Log-log figure: LocalSolve's time per evaluation and first call against N (the
+    newest ``speed`` row per (N, level, K) of ``json_path``) beside IterativeSolve's
+    (``benchmarks/scaling.json``, one mobile sphere, not superseded), and case (a)'s goals."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    with open(json_path) as f:
+        runs = json.load(f)["runs"]
+    newest = {}
+    for run in runs:
+        for row in run["rows"]:
+            if row.get("case") == "speed":
+                newest[(row["n"], row["level"], row["neighbours"])] = row
+    with open(os.path.join(HERE, "scaling.json")) as f:
+        iterative = [r for r in json.load(f)["rows"]
+                     if r.get("mobile") == 1 and not r.get("superseded")
+                     and r.get("evaluation_s")]  # fmt: skip
+    fig, ax = plt.subplots(figsize=(8.5, 5.2), layout="constrained")
+    colours = {"FT": "tab:blue", "FTS": "tab:orange"}
+    for level in ("FT", "FTS"):
+        last = {r["n"]: r for r in iterative if r["level"] == level}  # the newest per N
+        rows = [last[n] for n in sorted(last)]
+        if rows:
+            ax.plot([r["n"] for r in rows], [r["evaluation_s"] for r in rows], "o-",
+                    color=colours[level], alpha=0.45,
+                    label=f"IterativeSolve, {level} + lub (tolerance 1e-4)")  # fmt: skip
+        for k in sorted({key[2] for key in newest if key[1] == level}):
+            rows = sorted((r for key, r in newest.items() if key[1:] == (level, k)),
+                          key=lambda r: r["n"])  # fmt: skip
+            n = [r["n"] for r in rows]
+            ax.plot(n, [r["evaluation_s"] for r in rows], "s-", color=colours[level],
+                    label=f"LocalSolve(neighbours={k}), {level} + lub: per evaluation")  # fmt: skip
+            ax.plot(n, [r["first_s"] for r in rows], "s--", mfc="none", color=colours[level],
+                    label=f"LocalSolve, {level}: first call (bed prepared, compiled)")  # fmt: skip
+    ax.plot([1e3, 1e5], [0.02, 0.02 * 100**1.2], "k:", lw=1, label="goal: slope 1.2 from 20 ms")
+    ax.plot([1e3, 1e4], [0.02, 0.3], "k*", ms=12, ls="none", label="goals (a): 20 ms, 0.3 s")
+    ax.set(xscale="log", yscale="log", xlabel="N (bed spheres in the periodic cell, phi = 0.3)",
+           ylabel="time (s)", title="One mobile sphere in a still bed, 2-core CPU")  # fmt: skip
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=7, loc="upper left")
+    fig.savefig(path, dpi=110)
+    return path
+
+
 def main():
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    parser.add_argument("case", choices=["accuracy", "speed", "trajectory"])
+    parser.add_argument("case", choices=["accuracy", "speed", "trajectory", "plot"])
     parser.add_argument("--sizes", type=int, nargs="+", default=None)
     parser.add_argument("--levels", nargs="+", default=None)
     parser.add_argument("--neighbours", type=int, nargs="+", default=None)
     parser.add_argument("--json", default=os.path.join(HERE, "local.json"))
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
+    if args.case == "plot":
+        print(plot(args.json, os.path.join(HERE, "figures", "local.png")))
+        return
     defaults = dict(accuracy=([300, 1000], ["FT"], [32, 64, 128, 256]),
                     speed=([100, 300, 1000, 3000, 10000], ["FT", "FTS"], [64]),
                     trajectory=([10000], ["FT"], [64]))  # fmt: skip
