@@ -206,6 +206,15 @@ for _file, _names in (
 SLOW = {
     "test_twobody_table.py": ["test_shipped_table_matches_generator_off_node_lam"],
     "test_twobody_multipole.py": ["test_evaluate_near_contact_and_blend"],
+    # 2026-12-18, for the whole .ci/run's budget (23 min here, ~17 min on CI): the series
+    # generator's reciprocity at lam = 0.1 (9-18 s each; lam = 0.4 stays in the second
+    # tier) and the reference implementation fed the generator's series scalars instead of
+    # the table (18-24 s; the table-fed reference checks stay in the first tier).
+    "test_twobody_series.py": [
+        f"test_reciprocity_lambda_inverse[0.1-{name}]"
+        for name in ("X12A", "Y12A", "X12C", "Y12C", "X12M", "Y12M", "Z12M")
+    ],
+    "test_reference.py": ["test_reference_with_series_scalars"],
 }
 
 
