@@ -207,7 +207,7 @@ def plot(json_path, path):
         iterative = [r for r in json.load(f)["rows"]
                      if r.get("mobile") == 1 and not r.get("superseded")
                      and r.get("evaluation_s")]  # fmt: skip
-    fig, ax = plt.subplots(figsize=(8.5, 5.2), layout="constrained")
+    fig, ax = plt.subplots(figsize=(11, 5.2), layout="constrained")
     colours = {"FT": "tab:blue", "FTS": "tab:orange"}
     for level in ("FT", "FTS"):
         last = {r["n"]: r for r in iterative if r["level"] == level}  # the newest per N
@@ -229,7 +229,7 @@ def plot(json_path, path):
     ax.set(xscale="log", yscale="log", xlabel="N (bed spheres in the periodic cell, phi = 0.3)",
            ylabel="time (s)", title="One mobile sphere in a still bed, 2-core CPU")  # fmt: skip
     ax.grid(True, which="both", alpha=0.3)
-    ax.legend(fontsize=7, loc="upper left")
+    ax.legend(fontsize=7, loc="upper left", bbox_to_anchor=(1.01, 1.0))
     fig.savefig(path, dpi=110)
     return path
 
