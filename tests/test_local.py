@@ -190,16 +190,23 @@ def test_for_scene_measures_the_still_beds_room(periodic_bed):
     assert jax.jit(lambda f: jnp.asarray(traced(f)))(jnp.asarray(x))
 
 
-@pytest.mark.tier2
-def test_measured_room_gives_the_hard_sphere_rooms_answer(periodic_bed):
-    """The preparation with the measured room (``for_scene``) equals the one with the
+def test_measured_room_gives_the_hard_sphere_rooms_product(periodic_bed):
+    """The bed's far-field product built under jit (the scene traced, as ``simulate``
+    traces it) with the measured room of ``for_scene`` equals the one with the
     hard-sphere room: the same pairs, only less padding."""
-    from jaxsd._velocities import _prepare
+    import equinox as eqx
+
+    from jaxsd._local import _bed_operator
 
     x, box, start, *_ = periodic_bed
     scene = jaxsd.Scene(mobile=start[None], fixed=x, radius=1.0, flow=FLOW, box=box)
     model = StokesianDynamics(level="F")
-    loose = _prepare(scene, model, LocalSolve(tolerance=1e-10))
-    tight = _prepare(scene, model, LocalSolve(tolerance=1e-10).for_scene(scene, model))
-    y_loose, y_tight = np.asarray(loose["y"]), np.asarray(tight["y"])
-    assert np.max(np.abs(y_tight - y_loose)) < 1e-9 * np.max(np.abs(y_loose))
+    solver = LocalSolve().for_scene(scene, model)
+    v = jnp.asarray(np.random.default_rng(1).normal(size=(len(x) * 3,)))
+
+    def product(scene, room):
+        return _bed_operator(scene, model, solver.tolerance, room)[0](v)
+
+    loose = np.asarray(eqx.filter_jit(lambda s: product(s, None))(scene))
+    tight = np.asarray(eqx.filter_jit(lambda s: product(s, solver._room))(scene))
+    assert np.max(np.abs(tight - loose)) < 1e-12 * np.max(np.abs(loose))
