@@ -408,7 +408,9 @@ def _write_gif(figure, ax, moving_artists, update, picks, path: Path, fps: int) 
     """The GIF frames by blitting: the still part (axes, ticks, bed, faint paths) is drawn
     once, each frame draws only the moving artists over a copy of it. A full redraw per
     frame (what ``FuncAnimation.save`` does) spends most of its time laying out the tick
-    labels again: ~0.1 s a frame, 12 s for 120 frames, against ~1 s in all this way."""
+    labels again: ~0.1 s a frame. Measured for 120 frames of a two-sphere run, the whole
+    ``animate_trajectory`` call: 12.7 s that way, 2.7 s this way (drawing the path and
+    encoding the GIF included)."""
     from matplotlib.backends.backend_agg import FigureCanvasAgg
     from PIL import Image
 
