@@ -101,6 +101,7 @@ from ._mobility import (
     self_mobility_block,
 )
 from ._models import AbstractModel, StokesianDynamics, check_model
+from ._twobody._interp import ScalarRows
 
 #: Default model of the public functions: FTS with lubrication for s < 4.
 DEFAULT_MODEL = StokesianDynamics()
@@ -109,9 +110,9 @@ DEFAULT_MODEL = StokesianDynamics()
 def _resistance_scalars(s, lam):
     # Imported on first use: jaxsd._twobody is built by its own module and may import
     # this package's constants; a late import keeps the module graph acyclic.
-    from ._twobody import resistance_scalars
+    from ._twobody import resistance_scalar_rows
 
-    return resistance_scalars(s, lam)
+    return resistance_scalar_rows(s, lam)
 
 
 # --------------------------------------------------------------------------------------
@@ -144,7 +145,8 @@ def _dimensional(sc, a_1, a_2, level):
 
     def scaled(pair, length):
         letters = [_JO_FUNCTIONS[n] for n in names]
-        values = jnp.stack([sc[f"{x}{pair}{y}"] for x, y, _, _ in letters], axis=-1)
+        keys = [f"{x}{pair}{y}" for x, y, _, _ in letters]
+        values = sc.take(keys) if isinstance(sc, ScalarRows) else jnp.stack([sc[k] for k in keys], -1)
         length = jnp.asarray(length)[..., None]
         powers = jnp.concatenate([length, length * length, length * length * length], -1)
         return values * (const * powers[..., power])
@@ -245,6 +247,8 @@ def _both_views(r, a_1, a_2, scalars):
     a_1, a_2 = jnp.broadcast_to(a_1, r.shape), jnp.broadcast_to(a_2, r.shape)
     p = r.shape[0]
     both = scalars(jnp.concatenate([r / a_1, r / a_2]), jnp.concatenate([a_2 / a_1, a_1 / a_2]))
+    if isinstance(both, ScalarRows):
+        return both.rows(slice(None, p)), both.rows(slice(p, None))
     return {k: v[:p] for k, v in both.items()}, {k: v[p:] for k, v in both.items()}
 
 

@@ -34,6 +34,7 @@ NaN propagates.
 
 from __future__ import annotations
 
+import collections.abc
 import functools
 import importlib.resources
 import json
@@ -305,17 +306,57 @@ _ARRAY_LAM_CHUNK = 512
 def interpolate(table: TwoBodyTable, s, lam=1.0) -> dict:
     """The scalars of `table` at s = r / a1 and lam = a2 / a1 (no input checks; see
     `resistance_scalars`). Returns a dict name -> array of the broadcast shape."""
+    rows = interpolate_rows(table, s, lam)
+    return {name: rows[name] for name in table.names}
+
+
+def interpolate_rows(table: TwoBodyTable, s, lam=1.0) -> "ScalarRows":
+    """`interpolate` as one (F,) + shape array (a :class:`ScalarRows`)."""
     # lam = 1 given as a number (equal spheres, a monodisperse scene): the table's own
     # reduction to lam = 1 (`TwoBodyTable.unit_ratio`) instead of one per call.
     unit = isinstance(lam, (int, float)) and not isinstance(lam, bool) and lam == 1.0
-    return _interpolate(table, jnp.asarray(s), jnp.asarray(lam), unit)
+    return ScalarRows(table.names, _interpolate(table, jnp.asarray(s), jnp.asarray(lam), unit))
+
+
+class ScalarRows(collections.abc.Mapping):
+    """The scalars as one (F,) + shape array, read as a mapping name -> row.
+
+    What the pair kernels consume: :meth:`take` stacks several scalars as one gather of
+    rows. A dict of 22 separate rows made XLA:CPU fuse the whole interpolation (Hermite
+    weights, far-field Horner sum, blend) into every consumer of every row, 22 copies of
+    the same code to generate: the 22 scalars at 11 points compiled in 0.62 s as 22
+    outputs against 0.12 s as one (2026-12-18, this module's kernel alone)."""
+
+    def __init__(self, names, values):
+        self.names = tuple(names)
+        self.values = values
+        self._index = {name: f for f, name in enumerate(self.names)}
+
+    def __getitem__(self, name):
+        return self.values[self._index[name]]
+
+    def __iter__(self):
+        return iter(self.names)
+
+    def __len__(self):
+        return len(self.names)
+
+    def take(self, names):
+        """The scalars ``names`` stacked on a new last axis, (...) + (len(names),)."""
+        index = np.array([self._index[name] for name in names])
+        return jnp.moveaxis(self.values[index], 0, -1)
+
+    def rows(self, where):
+        """The same scalars at ``values[:, where]`` (points of a flat input)."""
+        return ScalarRows(self.names, self.values[:, where])
 
 
 @jit  # the table and `unit` are static (not arrays)
-def _interpolate(table: TwoBodyTable, s, lam, unit: bool = False) -> dict:
+def _interpolate(table: TwoBodyTable, s, lam, unit: bool = False):
     """`interpolate`, jitted, with the table static (hashed by identity): one compilation
     per table, input shape and dtype (called eagerly, its ~1000 small operations would
-    each be dispatched). ``unit``: lam is 1 (its value is then not read)."""
+    each be dispatched). ``unit``: lam is 1 (its value is then not read). Returns the
+    (F,) + broadcast shape array of the scalars, in ``table.names`` order."""
     dtype = jnp.result_type(s, lam)
     if not jnp.issubdtype(dtype, jnp.floating):
         dtype = jnp.result_type(float)  # the default float type (float64 only with x64)
@@ -325,7 +366,7 @@ def _interpolate(table: TwoBodyTable, s, lam, unit: bool = False) -> dict:
     n_f = len(table.names)
     if jnp.size(s) == 0 or jnp.size(lam) == 0:
         shape = jnp.broadcast_shapes(s.shape, lam.shape)
-        return {name: jnp.zeros(shape, dtype) for name in table.names}
+        return jnp.zeros((n_f,) + shape, dtype)
     # xi = 2 (s - 1 - lam) / (1 + lam): the difference is exact for near-touching spheres
     # (Sterbenz), so xi carries the full precision of s (2 s / (1 + lam) - 2 would lose it).
     if unit:  # lam = 1 exactly: xi = s - 2, the table reduced beforehand
@@ -350,8 +391,7 @@ def _interpolate(table: TwoBodyTable, s, lam, unit: bool = False) -> dict:
         lam_p = jnp.concatenate([lam_b.ravel(), jnp.ones((pad,), dtype)]).reshape(n_chunks, -1)
         values = jax.lax.map(lambda args: _array_lam(*args, consts, table), (xi, lam_p))
         values = jnp.moveaxis(values, 1, 0).reshape(n_f, -1)[:, :n]
-    values = values.reshape((n_f,) + shape)
-    return {name: values[f] for f, name in enumerate(table.names)}
+    return values.reshape((n_f,) + shape)
 
 
 def _is_concrete(x) -> bool:
@@ -389,6 +429,19 @@ def resistance_scalars(
     Source: Jeffrey & Onishi, J. Fluid Mech. 139, 261 (1984); Jeffrey, Phys. Fluids A 4, 16
     (1992); values from `jaxsd._twobody._series.evaluate`, tabulated by `_table`.
     """
+    _check_inputs(s, lam)
+    return interpolate(load_table(), s, lam)
+
+
+def resistance_scalar_rows(s: SeparationLike, lam: RealScalarLike | SeparationLike = 1.0):
+    """:func:`resistance_scalars` as a :class:`ScalarRows` (one array of all scalars): what
+    jaxsd's pair kernels read (see :class:`ScalarRows` for why)."""
+    _check_inputs(s, lam)
+    return interpolate_rows(load_table(), s, lam)
+
+
+def _check_inputs(s, lam) -> None:
+    """The concrete-input checks of :func:`resistance_scalars`."""
     for name, value in (("s", s), ("lam", lam)):
         if _is_concrete(value):
             arr = np.asarray(value)
@@ -409,4 +462,3 @@ def resistance_scalars(
                 f"lam (a2 / a1) must lie in [{TWOBODY_LAM_MIN}, {TWOBODY_LAM_MAX}], the range "
                 f"of the two-sphere table; got {bad}"
             )
-    return interpolate(load_table(), s, lam)
