@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from ._compile import jit
+from ._compile import COMPILER_OPTIONS, _Notice, jit
 from ._constraint import AbstractConstraint, DirectElimination, check_memory, sizes
 from ._contact import AbstractContact
 from ._custom_types import (
@@ -24,7 +24,7 @@ from ._custom_types import (
     RealScalarLike,
 )
 from ._models import AbstractModel, StokesianDynamics, check_model
-from ._scene import Scene, check_scene_argument, surface_gap
+from ._scene import Scene, check_box, check_scene_argument, check_size_ratios, surface_gap
 
 __all__ = ["Velocities", "velocities", "mobile_min_gap"]
 
@@ -140,37 +140,48 @@ def velocities(
             concrete input, by ``eqx.error_if`` under ``jit``); with the message naming
             the likely causes. No NaN is returned silently.
     """
-    from ._contact import WithContact, check_contact
+    from ._contact import check_contact
 
-    model = StokesianDynamics() if model is None else model
-    constraint = DirectElimination() if constraint is None else constraint
+    model = _DEFAULT_MODEL if model is None else model
+    constraint = _DEFAULT_CONSTRAINT if constraint is None else constraint
     check_model(model)
     check_contact(contact)
-    check_scene_argument(scene, "velocities", contact, model)
+    check_scene_argument(scene, "velocities", contact)  # its type; the driving-flow warning
     if not isinstance(constraint, AbstractConstraint):
         raise TypeError(
             "velocities: constraint must be DirectElimination(), GluingForces(...), "
             "IterativeSolve(...) or "
             f"another AbstractConstraint; got {type(constraint).__name__}"
         )
-    if contact is not None:
-        constraint = WithContact(constraint, contact)
-    constraint = constraint.for_scene(scene, model)
-    check_memory("velocities", scene, model, constraint)
     guess = None if guess is None else jnp.asarray(guess, dtype=float)
     # A number stays on the host (NumPy): jnp.asarray would dispatch a conversion on every
     # call (~0.1 ms, as much as the compiled solve of a small scene).
     t = _as_float(t)
-    cache = _prepared_bed(scene, model, constraint)
-    if cache is _UNCACHED:  # a traced scene: prepared inside the caller's trace
+    entry = _prepared_bed(scene, model, constraint, contact)
+    if entry is _UNCACHED:  # a traced scene: prepared inside the caller's trace
+        constraint = _checked_constraint(scene, model, constraint, contact)
         out, bad = _velocities(scene, model, constraint, t, guess)
     else:
-        out, bad = _velocities_prepared(scene, cache, model, constraint, t, guess)
+        out, bad = entry.solve(scene, t, guess)
     if isinstance(bad, jax.core.Tracer):
         return eqx.error_if(out, bad, _NON_FINITE)
     if bool(bad):
         raise ValueError(_NON_FINITE)
     return out
+
+
+def _checked_constraint(scene, model, constraint, contact):
+    """The bed-dependent checks (size ratios, periodic box, memory) and the strategy the
+    solve uses (the contact model added, :meth:`AbstractConstraint.for_scene` applied)."""
+    from ._contact import WithContact
+
+    check_size_ratios(scene, model, "velocities")
+    check_box(scene, model, "velocities")
+    if contact is not None:
+        constraint = WithContact(constraint, contact)
+    constraint = constraint.for_scene(scene, model)
+    check_memory("velocities", scene, model, constraint)
+    return constraint
 
 
 def _as_float(value):
@@ -181,46 +192,103 @@ def _as_float(value):
     return jnp.asarray(value, dtype=float)
 
 
-#: Prepared beds (``constraint.prepare``: the static bed's factorisation) of recent concrete
-#: scenes, so that repeated calls on one bed (a loop over mobile positions) pay only the
-#: per-evaluation solve. Keyed by the bed's values, not the Scene object, since a loop
-#: usually builds a new Scene per call.
+#: Prepared beds of recent concrete scenes (:class:`_Prepared`: ``constraint.prepare``, the
+#: static bed's factorisation, and the compiled solve), so that repeated calls on one bed
+#: (a loop over mobile positions) pay only the per-evaluation solve. Keyed by the bed's
+#: values, not the Scene object, since a loop usually builds a new Scene per call.
 _PREPARED: collections.OrderedDict = collections.OrderedDict()
 _PREPARED_SIZE = 8
 _UNCACHED = object()
+_DEFAULT_MODEL = StokesianDynamics()
+_DEFAULT_CONSTRAINT = DirectElimination()
 
 
-def _prepared_bed(scene, model, constraint):
-    """``constraint.prepare(scene, model)`` for a concrete scene, from the cache when the
-    same bed, model and constraint were prepared before; ``_UNCACHED`` for a traced scene
-    or strategies that cannot be hashed (array-valued options)."""
+class _Kernel:
+    """The velocity solve for one (model, strategy), compiled by ``jax.jit`` directly with
+    both closed over (static): one compilation per scene structure and shapes, shared by
+    every bed of those shapes. A repeated call costs the compiled kernel and a flatten of
+    the scene; ``eqx.filter_jit``'s dispatch, building the strategy objects and repeating
+    the bed's checks had cost ~0.6 ms per call on 2d-11, twice the kernel
+    (benchmarks/README.md, "Compile time")."""
+
+    def __init__(self, model, constraint):
+        def run(scene, cache, t, guess):
+            solution = constraint.solve(cache, scene, scene.mobile, t, model, guess)
+            out = from_solution(scene, scene.mobile, t, solution, model, constraint)
+            return out, _non_finite(out)
+
+        self.compiled = jax.jit(run, compiler_options=COMPILER_OPTIONS)
+        self.seen = set()
+
+    def __call__(self, *args):
+        leaves, tree = jax.tree_util.tree_flatten(args)
+        signature = (tree, *((leaf.shape, leaf.dtype) for leaf in leaves))
+        if signature in self.seen:
+            return self.compiled(*args)
+        with _Notice("the velocity solve"):
+            out = jax.block_until_ready(self.compiled(*args))
+        self.seen.add(signature)
+        return out
+
+
+_KERNELS: collections.OrderedDict = collections.OrderedDict()
+_KERNELS_SIZE = 16
+
+
+def _kernel(model, constraint) -> _Kernel:
+    key = (model, constraint)
+    kernel = _KERNELS.get(key)
+    if kernel is None:
+        kernel = _KERNELS[key] = _Kernel(model, constraint)
+        while len(_KERNELS) > _KERNELS_SIZE:
+            _KERNELS.popitem(last=False)
+    return kernel
+
+
+class _Prepared:
+    """One prepared bed: the checked strategy, its preparation and its compiled solve."""
+
+    def __init__(self, scene, model, constraint):
+        self.cache = _prepare(scene, model, constraint)
+        self.kernel = _kernel(model, constraint)
+
+    def solve(self, scene, t, guess):
+        return self.kernel(scene, self.cache, t, guess)
+
+
+def _prepared_bed(scene, model, constraint, contact=None):
+    """The :class:`_Prepared` bed of a concrete scene, from the cache when the same bed,
+    model, constraint and contact model were prepared before (the bed's checks ran then);
+    ``_UNCACHED`` for a traced scene or strategies that cannot be hashed (array-valued
+    options)."""
     from ._compile import _at_top_level
     from ._scene import _is_concrete
 
     leaves = (scene.fixed, scene.radius, scene.flow, scene.motions)
     # Only outside every trace: under a caller's jit or vmap the bed may be concrete while
     # the preparation would be traced (a cached tracer would leak out of that trace).
-    if not _at_top_level() or not _is_concrete(*leaves, model, constraint):
+    if not _at_top_level() or not _is_concrete(*leaves, model, constraint, contact):
         return _UNCACHED
     arrays = [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(leaves)]
     key = (
-        model, constraint, scene.uniform_radius, scene.n_mobile, scene.box, scene.ewald_radius,
-        scene.ewald_tolerance,
+        model, constraint, contact, scene.uniform_radius, scene.n_mobile, scene.box,
+        scene.ewald_radius, scene.ewald_tolerance,
         jax.tree_util.tree_structure(scene.motions),
         tuple((a.shape, a.dtype.str, a.tobytes()) for a in arrays),
     )  # fmt: skip
     try:
-        cache = _PREPARED.get(key)
+        entry = _PREPARED.get(key)
     except TypeError:  # an unhashable option (e.g. GluingForces' tolerance array)
         return _UNCACHED
-    if cache is None:
-        cache = _prepare(scene, model, constraint)
-        _PREPARED[key] = cache
+    if entry is None:
+        checked = _checked_constraint(scene, model, constraint, contact)
+        entry = _Prepared(scene, model, checked)
+        _PREPARED[key] = entry
         while len(_PREPARED) > _PREPARED_SIZE:
             _PREPARED.popitem(last=False)
     else:
         _PREPARED.move_to_end(key)
-    return cache
+    return entry
 
 
 _NON_FINITE = (
@@ -240,15 +308,6 @@ def _non_finite(out: Velocities):
 @jit(what="the bed factorisation")
 def _prepare(scene, model, constraint):
     return constraint.prepare(scene, model)
-
-
-@jit(what="the velocity solve")
-def _velocities_prepared(scene, cache, model, constraint, t, guess):
-    # Compiled once per (model, constraint, shapes); the bed's preparation, t and guess are
-    # arguments. The finiteness flag is computed here, so that the caller needs one sync.
-    solution = constraint.solve(cache, scene, scene.mobile, t, model, guess)
-    out = from_solution(scene, scene.mobile, t, solution, model, constraint)
-    return out, _non_finite(out)
 
 
 @jit(what="the velocity solve")

@@ -4,6 +4,7 @@ never used under a caller's trace (a concrete bed inside jax.jit / jax.vmap)."""
 import jax
 import jax.numpy as jnp
 import numpy as np
+import pytest
 
 import jaxsd
 from jaxsd import _velocities
@@ -37,3 +38,27 @@ def test_concrete_bed_under_jit_and_vmap_does_not_use_the_cache():
     for b in range(2):
         eager = jaxsd.velocities(_scene(np.asarray(starts[b])), model=MODEL).velocity
         np.testing.assert_allclose(np.asarray(batched[b]), np.asarray(eager), rtol=1e-13)
+
+
+def test_beds_of_one_shape_share_one_compiled_solve():
+    _velocities._PREPARED.clear()
+    _velocities._KERNELS.clear()
+    first = jaxsd.velocities(_scene([[-3.0, 1.0, 0.0]]), model=MODEL)
+    other_bed = jaxsd.Scene(mobile=[[-3.0, 1.0, 0.0]], fixed=BED + [[0.0, 0.0, 0.5]])
+    second = jaxsd.velocities(other_bed, model=MODEL)
+    assert len(_velocities._PREPARED) == 2  # two beds prepared ...
+    assert len(_velocities._KERNELS) == 1  # ... one solve compiled for both
+    (kernel,) = _velocities._KERNELS.values()
+    assert len(kernel.seen) == 1
+    assert not np.allclose(np.asarray(first.velocity), np.asarray(second.velocity))
+
+
+def test_a_rejected_bed_is_rejected_on_every_call():
+    # The bed's checks run when a bed is first prepared; a bed that fails them is never
+    # stored, so a repeated call is checked (and refused) again.
+    _velocities._PREPARED.clear()
+    scene = jaxsd.Scene(mobile=[[-30.0, 1.0, 0.0]], fixed=BED * 20.0, radius=[1.0, 1.0, 12.0])
+    for _ in range(2):
+        with pytest.raises(ValueError, match="size ratio"):
+            jaxsd.velocities(scene)
+    assert len(_velocities._PREPARED) == 0
