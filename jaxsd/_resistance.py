@@ -287,6 +287,70 @@ def _spd_inverse(matrix):
     return jsl.cho_solve((chol, True), eye)
 
 
+@functools.cache
+def _pair_frame_groups(level: str) -> tuple:
+    """The pair-frame two-sphere matrices (d = e_z) are block diagonal after a permutation:
+    rotations about the line of centres and reflections through planes containing it
+    decouple the components by azimuthal mode and parity (FTS: blocks of 6, 6, 4, 2, 2, 2
+    of the 22; Kim & Karrila 1991 sec. 7.2). The groups of coupled components, found from
+    the sparsity of the pair-frame basis, as (size, (G, size) index array) per size."""
+    k = level_size(level)
+    pattern = np.abs(_pair_matrix_basis(level, False)).sum(axis=0) > 0
+    pattern |= np.abs(_pair_matrix_basis(level, True)).sum(axis=0) > 0
+    pattern |= np.eye(2 * k, dtype=bool)
+    label = -np.ones(2 * k, dtype=int)
+    for start in range(2 * k):
+        if label[start] >= 0:
+            continue
+        label[start], stack = start, [start]
+        while stack:
+            for j in np.flatnonzero(pattern[stack.pop()]):
+                if label[j] < 0:
+                    label[j] = start
+                    stack.append(j)
+    groups = [np.flatnonzero(label == g) for g in np.unique(label)]
+    sizes = sorted({len(g) for g in groups})
+    return tuple((n, np.stack([g for g in groups if len(g) == n])) for n in sizes)
+
+
+def _gauss_jordan_inverse(m):
+    """Inverse of small symmetric positive-definite matrices (..., n, n) by Gauss-Jordan
+    elimination without pivoting (stable for SPD: the pivots are those of the Cholesky
+    factor squared), unrolled: n fused steps, no LAPACK call."""
+    n = m.shape[-1]
+    a = jnp.concatenate([m, jnp.broadcast_to(jnp.eye(n, dtype=m.dtype), m.shape)], axis=-1)
+    for i in range(n):
+        row = a[..., i : i + 1, :] / a[..., i : i + 1, i : i + 1]
+        # Row i becomes the scaled pivot row, the others lose their multiple of it (one
+        # select: no scatter).
+        a = jnp.where((np.arange(n) == i)[:, None], row, a - a[..., :, i : i + 1] * row)
+    return a[..., n:]
+
+
+def _pair_frame_inverse(matrix, level: str):
+    """Inverse of pair-frame two-sphere matrices (..., 2k, 2k) (SPD, block diagonal after
+    the permutation of :func:`_pair_frame_groups`): the blocks, padded with the identity
+    to the largest size, inverted together by :func:`_gauss_jordan_inverse` and put back
+    by one gather. Measured against the batched 22 x 22 Cholesky factorisation and solve
+    it replaces (FTS, one process, best of 7; benchmarks/README.md, "Compile time"):
+    71 against 128 us at 11 pairs, 1.3 against 5.9 ms at 1000."""
+    size = matrix.shape[-1]
+    groups = [index for _, stacked in _pair_frame_groups(level) for index in stacked]
+    width = max(len(g) for g in groups)
+    padded = np.full((len(groups), width), size)  # `size`: the zero row / column below
+    for g, index in enumerate(groups):
+        padded[g, : len(index)] = index
+    extended = jnp.pad(matrix, [(0, 0)] * (matrix.ndim - 2) + [(0, 1), (0, 1)])
+    blocks = extended[..., padded[:, :, None], padded[:, None, :]]  # (..., G, w, w)
+    blocks = blocks + np.eye(width) * (padded == size)[:, :, None]  # identity in the padding
+    flat = _gauss_jordan_inverse(blocks).reshape(matrix.shape[:-2] + (-1,))
+    table = np.full((size + 1, size + 1), flat.shape[-1])  # the zero entry appended below
+    entries = np.arange(len(groups) * width * width).reshape(len(groups), width, width)
+    table[padded[:, :, None], padded[:, None, :]] = entries
+    flat = jnp.concatenate([flat, jnp.zeros(matrix.shape[:-2] + (1,), matrix.dtype)], -1)
+    return flat[..., table[:size, :size]]
+
+
 def switch_weight(s, lubrication_range):
     """C1 switch-off of the lubrication correction: 1 for s <= (1 - f) range, cubic
     smoothstep t^2 (3 - 2t), t = (range - s) / (f range), down to 0 at s >= range."""
@@ -353,7 +417,7 @@ def lubrication_pairs(x_i, x_j, a_i, a_j, model, *, scalars=None, force_velocity
     # once per pair; every step broadcasts over the pairs (no vmap: cheaper to trace).
     keep = _force_velocity_entries(level) if force_velocity and k > 6 else None
     exact = _two_sphere_local(a_i, a_j, level, view_1, view_2, keep)
-    far = _spd_inverse(_two_sphere_mobility_local(r_inf, a_i, a_j, level))
+    far = _pair_frame_inverse(_two_sphere_mobility_local(r_inf, a_i, a_j, level), level)
     if keep is not None:  # FTS: the U, Omega rows and columns, rotated as at level FT
         far, level = far[:, keep][:, :, keep], "FT"
     return weight[:, None, None] * rotate_block(pair_rotation(d, level), exact - far)

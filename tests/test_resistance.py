@@ -429,3 +429,17 @@ def test_model_validation():
     ):
         assert (model.level, model.lubrication) == (level, lub)
         assert isinstance(model.lubrication_range, float)
+
+
+@pytest.mark.parametrize("level", ["F", "FT", "FTS"])
+def test_pair_frame_inverse_is_the_inverse(level):
+    """The block-wise inverse of the pair-frame far-field mobility (its symmetry groups,
+    Gauss-Jordan per block) against NumPy's dense inverse, equal and unequal spheres."""
+    from jaxsd._resistance import _pair_frame_inverse, _two_sphere_mobility_local
+
+    for lam in (1.0, 0.2, 5.0):
+        r = jnp.array([2.0001, 2.1, 3.0, 5.0]) * (1.0 + lam) / 2.0
+        m = _two_sphere_mobility_local(r, jnp.asarray(1.0), jnp.asarray(lam), level)
+        want = np.linalg.inv(np.asarray(m))
+        got = np.asarray(_pair_frame_inverse(m, level))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-13 * np.abs(want).max())
