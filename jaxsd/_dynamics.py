@@ -764,7 +764,7 @@ def simulate_batch(
     adjoint: diffrax.AbstractAdjoint | None = None,
     on_overlap: OnOverlapLike = DEFAULT_ON_OVERLAP,
     contact: AbstractContact | None = None,
-    batch_size: int | None = None,
+    batch_size: int | str | None = "auto",
 ) -> Trajectory:
     """:func:`simulate` for a batch of initial positions (B, n_mobile, 3) of the same scene,
     as one compiled, vmapped call (the bed factored once for the whole batch).
@@ -776,11 +776,15 @@ def simulate_batch(
             run.
         t1, t0, ...: every keyword argument of :func:`simulate`, with the same meaning and
             the same defaults.
-        batch_size: None (default): all members at once (``jax.vmap``); an integer: that
-            many at once, the groups one after another (``jax.lax.map(...,
-            batch_size=...)``; 1 is a compiled loop). A vmapped batch steps every member
-            until its slowest member is done; smaller groups stop with their own slowest
-            (benchmarks/README.md, "64-offset sweep": which pays on a CPU).
+        batch_size: None: all members at once (``jax.vmap``); an integer: that many at
+            once, the groups one after another (``jax.lax.map(..., batch_size=...)``; 1 is
+            a compiled loop). A vmapped batch steps every member until its slowest member
+            is done; smaller groups stop with their own slowest. ``"auto"`` (default): on a
+            CPU groups of 4 (else 2 or 3, a divisor of B, so that no remainder group is
+            compiled besides), which gave the vmapped numbers bit for bit and took 0.84 of
+            the wall and 0.73 of the CPU time of one vmap on a 64-offset sweep
+            (benchmarks/README.md, "64-offset sweep"); one vmap on other devices and for
+            B <= 4 or B without such a divisor.
 
     Returns:
         A :class:`Trajectory` whose leaves have a leading batch axis B; equal to a Python
@@ -805,15 +809,25 @@ def simulate_batch(
                      contact)  # fmt: skip
     t0, t1, rtol, atol, ts = _times(t0, t1, rtol, atol, ts)
     _check_memory(scene, config, ts, batch=positions.shape[0], caller="simulate_batch")
+    if isinstance(batch_size, str) and batch_size == "auto":
+        batch_size = _auto_batch_size(positions.shape[0])
     if batch_size is not None and (isinstance(batch_size, bool) or not isinstance(batch_size, int)
                                    or batch_size < 1):  # fmt: skip
-        raise ValueError(f"simulate_batch: batch_size must be None or a positive integer, got "
-                         f"{batch_size!r}")  # fmt: skip
+        raise ValueError(f"simulate_batch: batch_size must be None, \"auto\" or a positive "
+                         f"integer, got {batch_size!r}")  # fmt: skip
     if batch_size is not None and batch_size >= positions.shape[0]:
         batch_size = None  # one group of all: the vmapped call itself
     trajectory = _differentiable(_run_batch, scene, positions, t0, t1, rtol, atol, ts, config,
                                  batch_size)  # fmt: skip
     return _maybe_throw(_named(trajectory), throw)
+
+
+def _auto_batch_size(count: int) -> int | None:
+    """``simulate_batch(batch_size="auto")``: groups of 4 members (else 3 or 2, whichever
+    divides ``count``) on a CPU, one vmap (None) elsewhere and when none divides."""
+    if jax.default_backend() != "cpu" or count <= 4:
+        return None
+    return next((size for size in (4, 3, 2) if count % size == 0), None)
 
 
 def _check_starts(scene, positions) -> None:

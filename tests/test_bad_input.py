@@ -361,7 +361,7 @@ REFUSED = [
         _two(), np.array([TWO["mobile"]]), 5.0), TypeError, "positional argument"),
     Refused("simulate_batch batch_size 0", lambda: simulate_batch(
         _two(), np.array([TWO["mobile"]]), t1=5.0, batch_size=0), ValueError,
-        "simulate_batch: batch_size must be None or a positive integer, got 0"),
+        'simulate_batch: batch_size must be None, "auto" or a positive integer, got 0'),
     Refused("simulate_batch scene", lambda: simulate_batch(
         np.zeros((1, 3)), np.array([TWO["mobile"]]), t1=5.0), TypeError,
         "simulate_batch: scene must be a jaxsd.Scene, got ndarray"),

@@ -35,7 +35,7 @@ def starts(offsets):
 @pytest.fixture(scope="module")
 def sweep():
     """SPEC E3(iii) two-sphere sweep, FTS + lubrication, one compiled vmapped call."""
-    return simulate_batch(TWO_SPHERES, starts(OFFSETS), **SWEEP)
+    return simulate_batch(TWO_SPHERES, starts(OFFSETS), batch_size=None, **SWEEP)  # one vmap
 
 
 def test_sweep_succeeds_and_ends_on_the_plane(sweep):
@@ -85,6 +85,16 @@ def test_batch_in_groups_equals_the_vmapped_batch(sweep):
     np.testing.assert_array_equal(grouped.num_steps, np.asarray(sweep.num_steps)[pick])
     np.testing.assert_allclose(grouped.position, sweep.position[pick], rtol=1e-11, atol=1e-11)
     np.testing.assert_allclose(grouped.t_end, sweep.t_end[pick], rtol=1e-11)
+
+
+def test_auto_batch_size_groups_by_a_divisor_on_the_cpu():
+    # simulate_batch's default: groups of 4 (else 3, 2) dividing the batch on a CPU, so
+    # that no remainder group is compiled; one vmap when none divides or B <= 4.
+    from jaxsd._dynamics import _auto_batch_size
+
+    assert jax.default_backend() == "cpu"
+    sizes = {b: _auto_batch_size(b) for b in (1, 4, 5, 6, 7, 9, 10, 16, 64)}
+    assert sizes == {1: None, 4: None, 5: None, 6: 3, 7: None, 9: 3, 10: 2, 16: 4, 64: 4}
 
 
 def test_end_points_converge_with_rtol():

@@ -251,10 +251,10 @@ def test_simulate_batch_shares_simulate_signature():
     batch = inspect.signature(jaxsd.simulate_batch).parameters
     keywords = [p for p in single.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
     # Every keyword of simulate, in its order and with its default, then the batch's own:
-    # batch_size (None: one vmap of all members).
+    # batch_size ("auto": groups of a few members on a CPU, one vmap elsewhere).
     batch_keywords = [p for p in batch.values() if p.kind is inspect.Parameter.KEYWORD_ONLY]
     assert batch_keywords[:-1] == keywords
-    assert batch_keywords[-1].name == "batch_size" and batch_keywords[-1].default is None
+    assert batch_keywords[-1].name == "batch_size" and batch_keywords[-1].default == "auto"
     assert not any(p.kind is inspect.Parameter.VAR_KEYWORD for p in batch.values())
     assert list(batch)[:2] == ["scene", "mobile_positions"]
     assert single["t1"].default is inspect.Parameter.empty  # required in both
