@@ -146,7 +146,10 @@ def _dimensional(sc, a_1, a_2, level):
     def scaled(pair, length):
         letters = [_JO_FUNCTIONS[n] for n in names]
         keys = [f"{x}{pair}{y}" for x, y, _, _ in letters]
-        values = sc.take(keys) if isinstance(sc, ScalarRows) else jnp.stack([sc[k] for k in keys], -1)
+        if isinstance(sc, ScalarRows):
+            values = sc.take(keys)
+        else:
+            values = jnp.stack([sc[k] for k in keys], axis=-1)
         length = jnp.asarray(length)[..., None]
         powers = jnp.concatenate([length, length * length, length * length * length], -1)
         return values * (const * powers[..., power])

@@ -310,7 +310,7 @@ def interpolate(table: TwoBodyTable, s, lam=1.0) -> dict:
     return {name: rows[name] for name in table.names}
 
 
-def interpolate_rows(table: TwoBodyTable, s, lam=1.0) -> "ScalarRows":
+def interpolate_rows(table: TwoBodyTable, s, lam=1.0) -> ScalarRows:
     """`interpolate` as one (F,) + shape array (a :class:`ScalarRows`)."""
     # lam = 1 given as a number (equal spheres, a monodisperse scene): the table's own
     # reduction to lam = 1 (`TwoBodyTable.unit_ratio`) instead of one per call.
