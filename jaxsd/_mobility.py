@@ -258,12 +258,18 @@ def pair_rotation(d, level: str):
 def rotate_block(q, block):
     """``Q X Q^T`` for rotations q (..., k, k): pair-frame blocks (..., k, k) or pair
     matrices (..., 2k, 2k) (both spheres' components rotated alike) in the lab frame."""
+    # As broadcast products summed over one axis (XLA fuses each into one loop), not as
+    # einsums: XLA:CPU's batched dot of 6 x 6 and 11 x 11 matrices was 2-6x slower
+    # (4428 FTS blocks: 1.40 against 5.71 ms; 11 blocks: 16 against 35 us; one process,
+    # jitted alone, 2026-12-18).
     k = q.shape[-1]
     if block.shape[-1] == k:
-        return jnp.einsum("...ab,...bc,...dc->...ad", q, block, q)
+        left = jnp.sum(q[..., :, :, None] * block[..., None, :, :], axis=-2)  # Q X
+        return jnp.sum(left[..., :, None, :] * q[..., None, :, :], axis=-1)  # (Q X) Q^T
     n = block.shape[-1] // k
-    x = block.reshape(block.shape[:-2] + (n, k, n, k))
-    out = jnp.einsum("...ab,...ibjc,...dc->...iajd", q, x, q)
+    x = block.reshape(block.shape[:-2] + (n, k, n, k))  # (..., i, b, j, c)
+    left = jnp.sum(q[..., None, :, :, None, None] * x[..., :, None, :, :, :], axis=-3)
+    out = jnp.sum(left[..., :, :, :, None, :] * q[..., None, None, None, :, :], axis=-1)
     return out.reshape(block.shape)
 
 
