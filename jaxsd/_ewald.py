@@ -295,6 +295,23 @@ def _radius_weights(a_i, a_j, xp=jnp):
     return a_i2[..., None] ** powers[0] * a_j2[..., None] ** powers[1]
 
 
+def _integer_powers(x, powers: np.ndarray, xp=jnp):
+    """``x ** powers`` (x (..., 1), integer-valued ``powers`` (B,)) by repeated products of
+    x and 1 / x, gathered: a float power is an exp and a log per entry, which made up most
+    of the real-space Ewald kernel (34 of them per pair at FTS)."""
+    low, high = int(min(powers.min(), 0)), int(max(powers.max(), 0))
+    table, up, down = [xp.ones_like(x)], xp.ones_like(x), xp.ones_like(x)
+    inverse = 1.0 / x
+    for _ in range(high):
+        up = up * x
+        table.append(up)
+    for _ in range(-low):
+        down = down * inverse
+        table.insert(0, down)
+    table = xp.concatenate(table, axis=-1)  # powers low ... high
+    return table[..., np.asarray(powers, dtype=int) - low]
+
+
 def real_space_local(r, a_i, a_j, alpha, level: str, xp=jnp):
     """(..., k, k) pair-frame real-space block (d = e_z, row sphere i of radius a_i, column
     sphere j at distance r > 0) for splitting parameter alpha (a run-time value, scalar or
@@ -307,7 +324,7 @@ def real_space_local(r, a_i, a_j, alpha, level: str, xp=jnp):
         erfc_ = erfc
     r = xp.asarray(r)
     dtype = r.dtype
-    alpha = xp.broadcast_to(xp.asarray(alpha, dtype), r.shape)[..., None]
+    alpha = xp.asarray(alpha, dtype)[..., None]  # a scalar stays one: its powers once
     a_i, a_j = (xp.broadcast_to(xp.asarray(a, dtype), r.shape) for a in (a_i, a_j))
     # One pass over the basis alpha^j r^p (erfc | gaussian): vectorised, since a stack of
     # many small arrays compiles slowly on XLA:CPU.
@@ -315,7 +332,7 @@ def real_space_local(r, a_i, a_j, alpha, level: str, xp=jnp):
     part = xp.where(tables.kinds == 0, erfc_(alpha * x), xp.exp(-((alpha * x) ** 2)))
     values = (
         part
-        * x ** xp.asarray(tables.powers, dtype)
+        * _integer_powers(x, tables.powers, xp)
         * alpha ** xp.asarray(tables.alpha_powers, dtype)
     )
     w = _radius_weights(a_i, a_j, xp)

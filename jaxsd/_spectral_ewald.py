@@ -99,6 +99,7 @@ import numpy as np
 
 from ._ewald import (
     _check_box,
+    _integer_powers,
     _overlap_correction_local,
     _real_error,
     _real_tables,
@@ -545,18 +546,9 @@ def _real_entries(r, a_i, a_j, alpha, level):
     (the same tables, so equal to rounding), as one matrix product of the basis functions
     (a batched scatter and einsum run slowly on XLA:CPU)."""
     kinds, powers, full, _, _ = _real_map(level, float(alpha))
-    ar = alpha * r
-    erfc_part, gauss_part = jax.scipy.special.erfc(ar), jnp.exp(-ar * ar)
-    inv = 1.0 / r
-    table = {0: jnp.ones_like(r)}
-    for p in range(1, int(powers.max()) + 1):
-        table[p] = table[p - 1] * r
-    for p in range(-1, int(powers.min()) - 1, -1):
-        table[p] = table[p + 1] * inv
-    basis = jnp.stack(
-        [(erfc_part if kind == 0 else gauss_part) * table[int(p)]
-         for kind, p in zip(kinds, powers, strict=True)], axis=-1,
-    )  # fmt: skip
+    ar = (alpha * r)[..., None]
+    part = jnp.where(kinds == 0, jax.scipy.special.erfc(ar), jnp.exp(-ar * ar))
+    basis = part * _integer_powers(r[..., None], powers)
     a_i2, a_j2 = a_i * a_i, a_j * a_j
     w = jnp.stack([jnp.ones_like(a_i2), a_i2, a_j2, a_i2 * a_j2], axis=-1)
     features = (w[..., :, None] * basis[..., None, :]).reshape(-1, full.shape[0])
