@@ -336,7 +336,7 @@ def _pair_frame_inverse(matrix, level: str):
     to the largest size, inverted together by :func:`_gauss_jordan_inverse` and put back
     by one gather. Measured against the batched 22 x 22 Cholesky factorisation and solve
     it replaces (FTS, one process, best of 7; benchmarks/README.md, "Compile time"):
-    71 against 128 us at 11 pairs, 1.3 against 5.9 ms at 1000."""
+    75 against 109 us at 11 pairs, 1.7 against 6.0 ms at 1000 (2026-12-18)."""
     size = matrix.shape[-1]
     groups = [index for _, stacked in _pair_frame_groups(level) for index in stacked]
     width = max(len(g) for g in groups)
