@@ -268,3 +268,23 @@ def test_grad_is_finite_and_matches_finite_differences():
         e[p, c] = h
         fd = (float(entry(position + e)) - float(entry(position - e))) / (2 * h)
         assert g[p, c] == pytest.approx(fd, rel=1e-6, abs=1e-12 * math.fabs(fd) + 1e-14)
+
+
+@pytest.mark.parametrize("level", ["F", "FT", "FTS"])
+def test_rotated_pair_frame_block_equals_the_tensor_forms(level):
+    """pair_mobility_block (built at d = e_z and rotated by rotate_block) against the
+    tensor forms written out in the lab frame (pair_tensors + assemble_pair_block, NumPy),
+    for random directions, unequal radii and both orders of the pair."""
+    rng = np.random.default_rng(3)
+    for _ in range(4):
+        x_i, x_j = rng.normal(size=3), rng.normal(size=3) * 3.0
+        a_i, a_j = 0.7, 1.3
+        r = float(np.linalg.norm(x_j - x_i))
+        d = (x_j - x_i) / r
+        f = {n: float(v) for n, v in _mobility.mobility_functions(r, a_i, a_j, level).items()}
+        g = {n: float(v) for n, v in _mobility.mobility_functions(r, a_j, a_i, level).items()}
+        row = _mobility.pair_tensors(d, f, level, xp=np)
+        reverse = _mobility.pair_tensors(-d, g, level, xp=np)
+        want = _mobility.assemble_pair_block(row, reverse, level, xp=np)
+        got = np.asarray(_mobility.pair_mobility_block(x_i, x_j, a_i, a_j, level))
+        np.testing.assert_allclose(got, want, rtol=0, atol=1e-14 * np.abs(want).max())
