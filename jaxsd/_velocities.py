@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from ._compile import COMPILER_OPTIONS, _Notice, jit
+from ._compile import COMPILER_OPTIONS, _Notice, _signature, jit
 from ._constraint import AbstractConstraint, DirectElimination, check_memory, sizes
 from ._contact import AbstractContact
 from ._custom_types import (
@@ -221,13 +221,13 @@ class _Kernel:
         self.seen = set()
 
     def __call__(self, *args):
-        leaves, tree = jax.tree_util.tree_flatten(args)
-        signature = (tree, *((leaf.shape, leaf.dtype) for leaf in leaves))
-        if signature in self.seen:
+        signature = _signature(args, {})  # the key of ``jaxsd._compile.jit``'s notice
+        if signature is not None and signature in self.seen:
             return self.compiled(*args)
         with _Notice("the velocity solve"):
             out = jax.block_until_ready(self.compiled(*args))
-        self.seen.add(signature)
+        if signature is not None:
+            self.seen.add(signature)
         return out
 
 
@@ -242,6 +242,8 @@ def _kernel(model, constraint) -> _Kernel:
         kernel = _KERNELS[key] = _Kernel(model, constraint)
         while len(_KERNELS) > _KERNELS_SIZE:
             _KERNELS.popitem(last=False)
+    else:
+        _KERNELS.move_to_end(key)
     return kernel
 
 
