@@ -780,7 +780,7 @@ def simulate_batch(
             once, the groups one after another (``jax.lax.map(..., batch_size=...)``; 1 is
             a compiled loop). A vmapped batch steps every member until its slowest member
             is done; smaller groups stop with their own slowest. ``"auto"`` (default): on a
-            CPU groups of 4 (else 2 or 3, a divisor of B, so that no remainder group is
+            CPU groups of 4 (else 3 or 2, a divisor of B, so that no remainder group is
             compiled besides), which gave the vmapped numbers bit for bit and took 0.84 of
             the wall and 0.73 of the CPU time of one vmap on a 64-offset sweep
             (benchmarks/README.md, "64-offset sweep"); one vmap on other devices and for
