@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from ._compile import COMPILER_OPTIONS, _Notice, _signature, jit
+from ._compile import COMPILER_OPTIONS, _at_top_level, _Notice, jit
 from ._constraint import AbstractConstraint, DirectElimination, check_memory, sizes
 from ._contact import AbstractContact
 from ._custom_types import (
@@ -140,24 +140,20 @@ def velocities(
             concrete input, by ``eqx.error_if`` under ``jit``); with the message naming
             the likely causes. No NaN is returned silently.
     """
-    from ._contact import check_contact
-
     model = _DEFAULT_MODEL if model is None else model
     constraint = _DEFAULT_CONSTRAINT if constraint is None else constraint
-    check_model(model)
-    check_contact(contact)
-    check_scene_argument(scene, "velocities", contact)  # its type; the driving-flow warning
-    if not isinstance(constraint, AbstractConstraint):
-        raise TypeError(
-            "velocities: constraint must be DirectElimination(), GluingForces(...), "
-            "IterativeSolve(...) or "
-            f"another AbstractConstraint; got {type(constraint).__name__}"
-        )
+    if not isinstance(scene, Scene):
+        check_scene_argument(scene, "velocities")  # raises the TypeError
+    # A repeated call on the same bed objects (a loop that moves the mobile spheres with
+    # ``scene.replace`` or ``eqx.tree_at`` keeps them) skips the checks and the bed's
+    # value key: they ran on these very objects, and JAX arrays cannot change.
+    entry = _RECENT.get(scene, model, constraint, contact)
+    if entry is None:
+        entry = _checked_entry(scene, model, constraint, contact)
     guess = None if guess is None else jnp.asarray(guess, dtype=float)
     # A number stays on the host (NumPy): jnp.asarray would dispatch a conversion on every
     # call (~0.1 ms, as much as the compiled solve of a small scene).
     t = _as_float(t)
-    entry = _prepared_bed(scene, model, constraint, contact)
     if entry is _UNCACHED:  # a traced scene: prepared inside the caller's trace
         constraint = _checked_constraint(scene, model, constraint, contact)
         out, bad = _velocities(scene, model, constraint, t, guess)
@@ -168,6 +164,70 @@ def velocities(
     if bool(bad):
         raise ValueError(_NON_FINITE)
     return out
+
+
+def _checked_entry(scene, model, constraint, contact):
+    """The argument checks, then the prepared bed (:func:`_prepared_bed`), remembered by
+    the identity of the bed's objects when they cannot change (:class:`_Recent`)."""
+    from ._contact import check_contact
+
+    check_model(model)
+    check_contact(contact)
+    check_scene_argument(scene, "velocities", contact)  # its type; the driving-flow warning
+    if not isinstance(constraint, AbstractConstraint):
+        raise TypeError(
+            "velocities: constraint must be DirectElimination(), GluingForces(...), "
+            "IterativeSolve(...) or "
+            f"another AbstractConstraint; got {type(constraint).__name__}"
+        )
+    entry = _prepared_bed(scene, model, constraint, contact)
+    if entry is not _UNCACHED:
+        _RECENT.put(scene, model, constraint, contact, entry)
+    return entry
+
+
+class _Recent:
+    """The prepared beds of the last few calls, by the identity of what a call's checks and
+    bed key read: the scene's bed, flow and load arrays, its static fields, and the model,
+    constraint and contact objects. Only where none of them holds a NumPy array (which can
+    be changed in place): JAX arrays and equinox modules are immutable, so the same objects
+    are the same values. The objects themselves are kept (strong references), so that an
+    id is never reused for another object while its entry lives. Costs ~5 us a call,
+    against ~0.1 ms for the value key (the bed's bytes, the equinox hashes) and the checks."""
+
+    SIZE = 8
+
+    def __init__(self):
+        self.entries: collections.OrderedDict = collections.OrderedDict()
+
+    @staticmethod
+    def _objects(scene, model, constraint, contact):
+        fields = scene.__dict__  # one equinox attribute lookup instead of ten
+        return (
+            fields["fixed"], fields["radius"], fields["flow"], fields["external_force"],
+            fields["external_torque"], fields["motions"], model, constraint, contact,
+        ), (
+            fields["mobile"].shape, fields["uniform_radius"], fields["box"],
+            fields["ewald_radius"], fields["ewald_tolerance"],
+        )  # fmt: skip
+
+    def get(self, scene, model, constraint, contact):
+        objects, static = self._objects(scene, model, constraint, contact)
+        found = self.entries.get(tuple(map(id, objects)) + static)
+        if found is None or not _at_top_level():
+            return None
+        return found[1]
+
+    def put(self, scene, model, constraint, contact, entry):
+        objects, static = self._objects(scene, model, constraint, contact)
+        if any(isinstance(leaf, np.ndarray) for leaf in jax.tree_util.tree_leaves(objects)):
+            return
+        self.entries[tuple(map(id, objects)) + static] = (objects, entry)
+        while len(self.entries) > self.SIZE:
+            self.entries.popitem(last=False)
+
+    def clear(self):
+        self.entries.clear()
 
 
 def _checked_constraint(scene, model, constraint, contact):
@@ -198,6 +258,7 @@ def _as_float(value):
 #: values, not the Scene object, since a loop usually builds a new Scene per call.
 _PREPARED: collections.OrderedDict = collections.OrderedDict()
 _PREPARED_SIZE = 8
+_RECENT = _Recent()
 _UNCACHED = object()
 _DEFAULT_MODEL = StokesianDynamics()
 _DEFAULT_CONSTRAINT = DirectElimination()
@@ -213,21 +274,29 @@ class _Kernel:
 
     def __init__(self, model, constraint):
         def run(scene, cache, t, guess):
+            # Traced only when jax.jit misses its cache (a first call for these shapes): the
+            # compile notice starts here, so a call that hits costs nothing for it (a
+            # signature of the arguments had cost ~40 us a call).
+            if self.notice is None:
+                self.notice = _Notice("the velocity solve").__enter__()
+            self.compilations += 1
             solution = constraint.solve(cache, scene, scene.mobile, t, model, guess)
             out = from_solution(scene, scene.mobile, t, solution, model, constraint)
             return out, _non_finite(out)
 
         self.compiled = jax.jit(run, compiler_options=COMPILER_OPTIONS)
-        self.seen = set()
+        self.compilations = 0  # traces of ``run``: one per new signature
+        self.notice = None
 
     def __call__(self, *args):
-        signature = _signature(args, {})  # the key of ``jaxsd._compile.jit``'s notice
-        if signature is not None and signature in self.seen:
-            return self.compiled(*args)
-        with _Notice("the velocity solve"):
-            out = jax.block_until_ready(self.compiled(*args))
-        if signature is not None:
-            self.seen.add(signature)
+        try:
+            out = self.compiled(*args)
+            if self.notice is not None:
+                jax.block_until_ready(out)
+        finally:
+            if self.notice is not None:
+                notice, self.notice = self.notice, None
+                notice.__exit__(None, None, None)
         return out
 
 
@@ -263,7 +332,6 @@ def _prepared_bed(scene, model, constraint, contact=None):
     model, constraint and contact model were prepared before (the bed's checks ran then);
     ``_UNCACHED`` for a traced scene or strategies that cannot be hashed (array-valued
     options)."""
-    from ._compile import _at_top_level
     from ._scene import _is_concrete
 
     leaves = (scene.fixed, scene.radius, scene.flow, scene.motions)

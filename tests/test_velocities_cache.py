@@ -49,7 +49,7 @@ def test_beds_of_one_shape_share_one_compiled_solve():
     assert len(_velocities._PREPARED) == 2  # two beds prepared ...
     assert len(_velocities._KERNELS) == 1  # ... one solve compiled for both
     (kernel,) = _velocities._KERNELS.values()
-    assert len(kernel.seen) == 1
+    assert kernel.compilations == 1
     assert not np.allclose(np.asarray(first.velocity), np.asarray(second.velocity))
 
 
@@ -62,3 +62,25 @@ def test_a_rejected_bed_is_rejected_on_every_call():
         with pytest.raises(ValueError, match="size ratio"):
             jaxsd.velocities(scene)
     assert len(_velocities._PREPARED) == 0
+
+
+def test_the_same_bed_objects_skip_the_bed_key():
+    # A loop that moves the mobile sphere with eqx.tree_at keeps the bed's arrays: the call
+    # finds its prepared bed by their identity (no value key, no checks: _PREPARED is not
+    # consulted), with the numbers of a fresh preparation.
+    import equinox as eqx
+
+    _velocities._PREPARED.clear()
+    _velocities._RECENT.clear()
+    scene = _scene([[-3.0, 1.0, 0.0]])
+    jaxsd.velocities(scene, model=MODEL)
+    _velocities._PREPARED.clear()
+    moved = eqx.tree_at(lambda s: s.mobile, scene, jnp.asarray([[-4.0, 0.5, 0.0]]))
+    again = jaxsd.velocities(moved, model=MODEL)
+    assert len(_velocities._PREPARED) == 0  # found by identity
+    fresh = jaxsd.velocities(_scene([[-4.0, 0.5, 0.0]]), model=MODEL)  # new arrays: by value
+    assert len(_velocities._PREPARED) == 1
+    np.testing.assert_array_equal(np.asarray(again.velocity), np.asarray(fresh.velocity))
+    other = jaxsd.velocities(moved, model=jaxsd.RotnePragerYamakawa())  # another model object
+    assert len(_velocities._PREPARED) == 1  # equal by value: the same prepared bed
+    np.testing.assert_array_equal(np.asarray(other.velocity), np.asarray(fresh.velocity))
