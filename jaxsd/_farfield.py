@@ -21,19 +21,24 @@ Gaussian spreading and interpolation; the neighbour list itself is piecewise con
 
 from __future__ import annotations
 
+import functools
+
 import equinox as eqx
 import jax
 import jax.numpy as jnp
+import numpy as np
 
 from ._ewald import _check_spheres
 from ._mobility import (
+    FUNCTION_NAMES,
+    STRESSLET_BASIS,
+    frame_reflection,
     level_size,
     mobility_functions,
-    pair_frame_block,
-    pair_rotation,
+    pair_frame_basis,
     self_mobility_block,
 )
-from ._operator import FarFieldOperator, rotated_product
+from ._operator import FarFieldOperator
 from ._spectral_ewald import spectral_ewald_operator
 
 __all__ = ["FarFieldOperator", "DirectSumOperator", "farfield_operator", "pair_product"]
@@ -51,11 +56,84 @@ DIRECT_SUM_CHUNK_BYTES = 32 * 2**20
 def pair_product(d, r, a_i, a_j, x_j, level: str):
     """(..., k) M_ij x_j for pairs with unit vectors d from sphere i to j, distances r > 0
     and radii (a_i, a_j): the RPY blocks of :func:`jaxsd._mobility.pair_mobility_block`
-    (overlapping forms included) applied as Q X Q^T x_j without forming lab blocks."""
-    local = pair_frame_block(
-        mobility_functions(r, a_i, a_j, level), mobility_functions(r, a_j, a_i, level), level
-    )
-    return rotated_product(pair_rotation(d, level), local, x_j)
+    (overlapping forms included) applied as Q X Q^T x_j without forming any block.
+
+    x_j is taken into the pair frame (forces with P^T, torques with -H^T, stresslets as
+    P^T S P), multiplied by the pair-frame block's non-zero entries (25 of 121 at FTS, one
+    scalar function each) and taken back; every intermediate is a few numbers per pair.
+    Forming the (..., k, k) rotations and blocks and multiplying them out had cost ~20x
+    the arithmetic (and memory traffic) of this (benchmarks/README.md, "Pair kernels")."""
+    functions = (mobility_functions(r, a_i, a_j, level), mobility_functions(r, a_j, a_i, level))
+    return _frame_product(d, functions, x_j, level)
+
+
+@functools.cache
+def _frame_entries(level: str):
+    """The non-zero entries (a, b, function number, coefficient) of the pair-frame block
+    :func:`jaxsd._mobility.pair_frame_block` (row functions first, then reverse)."""
+    basis = pair_frame_basis(level, 1, -1)
+    flat = basis.reshape((-1,) + basis.shape[2:])
+    entries = []
+    for a, b in zip(*np.nonzero(np.any(np.abs(flat) > 1e-15, axis=0)), strict=True):
+        (numbers,) = np.nonzero(np.abs(flat[:, a, b]) > 1e-15)
+        entries.append((int(a), int(b), [(int(n), float(flat[n, a, b])) for n in numbers]))
+    return entries
+
+
+def _frame_product(d, functions, x, level: str):
+    """(..., k) Q X Q^T x for the pair frame of d and the block X of the scalar
+    ``functions`` (row, reverse mappings)."""
+    k = level_size(level)
+    p, pseudo = frame_reflection(d)  # (..., 3, 3): P for polar vectors, -H for pseudo-vectors
+    parts = [_apply_t(p, x[..., :3])]
+    if k > 3:
+        parts.append(_apply_t(pseudo, x[..., 3:6]))
+    if k > 6:
+        parts.append(_stresslet_to_frame(p, x[..., 6:]))
+    local = jnp.concatenate(parts, axis=-1) if len(parts) > 1 else parts[0]
+    names = FUNCTION_NAMES[level]
+    f = [functions[0][n] for n in names] + [functions[1][n] for n in names]
+    rows = [None] * k
+    for a, b, terms in _frame_entries(level):
+        value = sum(c * f[n] for n, c in terms) * local[..., b]
+        rows[a] = value if rows[a] is None else rows[a] + value
+    zero = jnp.zeros_like(local[..., 0])
+    y = jnp.stack([zero if row is None else row for row in rows], axis=-1)
+    out = [_apply(p, y[..., :3])]
+    if k > 3:
+        out.append(_apply(pseudo, y[..., 3:6]))
+    if k > 6:
+        out.append(_stresslet_from_frame(p, y[..., 6:]))
+    return jnp.concatenate(out, axis=-1) if len(out) > 1 else out[0]
+
+
+def _apply(m, v):  # (..., 3, 3) @ (..., 3)
+    return jnp.sum(m * v[..., None, :], axis=-1)
+
+
+def _apply_t(m, v):  # (..., 3, 3)^T @ (..., 3)
+    return jnp.sum(m * v[..., :, None], axis=-2)
+
+
+def _stresslet_matrix(s):  # (..., 5) -> (..., 3, 3): sum_m s_m B^m
+    return jnp.sum(s[..., :, None, None] * jnp.asarray(STRESSLET_BASIS, s.dtype), axis=-3)
+
+
+def _stresslet_vector(m):  # (..., 3, 3) -> (..., 5): B^m : M
+    return jnp.sum(m[..., None, :, :] * jnp.asarray(STRESSLET_BASIS, m.dtype), axis=(-2, -1))
+
+
+def _congruence(p, m):  # P^T M P
+    left = jnp.sum(p[..., :, :, None] * m[..., :, None, :], axis=-3)  # (P^T M)[a, j]
+    return jnp.sum(left[..., :, :, None] * p[..., None, :, :], axis=-2)
+
+
+def _stresslet_to_frame(p, s):  # S' = Q5^T S: P^T S P
+    return _stresslet_vector(_congruence(p, _stresslet_matrix(s)))
+
+
+def _stresslet_from_frame(p, s):  # S = Q5 S': P S' P^T
+    return _stresslet_vector(_congruence(jnp.swapaxes(p, -1, -2), _stresslet_matrix(s)))
 
 
 class DirectSumOperator(FarFieldOperator):

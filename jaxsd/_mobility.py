@@ -225,6 +225,17 @@ def pair_frame_block(row_f: dict, reverse_f: dict, level: str, row_sign=1, rever
     return jnp.einsum("...n,nab->...ab", f, flat)
 
 
+def frame_reflection(d):
+    """(P, -H) of :func:`pair_rotation` for unit vectors d (..., 3): the (..., 3, 3) maps
+    of polar and of pseudo-vectors from the pair frame (d = e_z) to the lab frame."""
+    d = jnp.asarray(d)
+    sigma = jnp.where(d[..., 2:] < 0.0, 1.0, -1.0).astype(d.dtype)  # (..., 1)
+    v = jnp.asarray([0.0, 0.0, 1.0], d.dtype) - sigma * d
+    vv = v[..., :, None] * v[..., None, :]
+    h = jnp.eye(3, dtype=d.dtype) - 2.0 * vv / jnp.sum(v * v, axis=-1)[..., None, None]
+    return sigma[..., None] * h, -h
+
+
 def pair_rotation(d, level: str):
     """(..., k, k) orthogonal Q taking pair-frame generalised vectors (d = e_z) to the lab
     frame, for unit vectors d (..., 3), so that a block X built in the pair frame is
@@ -237,12 +248,8 @@ def pair_rotation(d, level: str):
     Q5[m, n] = B^m : (P B^n P^T). Any map with P e_z = d gives the same lab blocks, since
     the pair-frame blocks are invariant under rotations about e_z and covariant under
     reflections (the pseudo-vector sign), so the choice of sigma leaves no seam."""
-    d = jnp.asarray(d)
-    sigma = jnp.where(d[..., 2:] < 0.0, 1.0, -1.0).astype(d.dtype)  # (..., 1)
-    v = jnp.asarray([0.0, 0.0, 1.0], d.dtype) - sigma * d
-    vv = v[..., :, None] * v[..., None, :]
-    h = jnp.eye(3, dtype=d.dtype) - 2.0 * vv / jnp.sum(v * v, axis=-1)[..., None, None]
-    p = sigma[..., None] * h
+    p, minus_h = frame_reflection(d)
+    h = -minus_h
     if level == "F":
         return p
     k = level_size(level)

@@ -10,8 +10,8 @@ import numpy as np
 import pytest
 
 from jaxsd._ewald import periodic_grand_mobility
-from jaxsd._farfield import DirectSumOperator, farfield_operator
-from jaxsd._mobility import grand_mobility, level_size
+from jaxsd._farfield import DirectSumOperator, farfield_operator, pair_product
+from jaxsd._mobility import grand_mobility, level_size, pair_mobility_block
 from jaxsd._neighbours import neighbour_list
 from jaxsd._spectral_ewald import SpectralEwaldOperator, spectral_ewald_parameters
 
@@ -234,6 +234,27 @@ def unbounded_scene():
     radius = rng.uniform(0.5, 1.2, 15)
     position[1] = position[0] + [1.0, 0.3, 0.0]  # one overlapping pair (Zuk et al. forms)
     return position, radius
+
+
+@pytest.mark.parametrize("level", ["F", "FT", "FTS"])
+def test_pair_product_applies_the_pair_block(level):
+    # The direct sum's pair kernel (vectors rotated into the pair frame, the block's
+    # non-zero entries, rotated back) against the lab-frame block times the vector: random
+    # directions (both signs of d_z, the two branches of the frame map), unequal radii,
+    # separated and overlapping pairs (Zuk et al.'s forms).
+    rng = np.random.default_rng(7)
+    p, k = 40, level_size(level)
+    x_i = rng.normal(size=(p, 3))
+    d = rng.normal(size=(p, 3))
+    d /= np.linalg.norm(d, axis=1, keepdims=True)
+    a_i, a_j = rng.uniform(0.5, 1.5, p), rng.uniform(0.5, 1.5, p)
+    r = (a_i + a_j) * rng.uniform(0.3, 3.0, p)  # a third of them overlapping
+    x_j = x_i + r[:, None] * d
+    v = rng.normal(size=(p, k))
+    block = np.asarray(pair_mobility_block(x_i, x_j, a_i, a_j, level))
+    expected = np.einsum("pab,pb->pa", block, v)
+    got = np.asarray(pair_product(d, r, a_i, a_j, v, level))
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-14 * np.abs(expected).max())
 
 
 @pytest.mark.parametrize("level", LEVEL_TIERS)
