@@ -32,7 +32,6 @@ from ._ewald import _check_spheres
 from ._mobility import (
     FUNCTION_NAMES,
     STRESSLET_BASIS,
-    frame_reflection,
     level_size,
     mobility_functions,
     pair_frame_basis,
@@ -64,7 +63,9 @@ def pair_product(d, r, a_i, a_j, x_j, level: str):
     Forming the (..., k, k) rotations and blocks and multiplying them out had cost ~20x
     the arithmetic (and memory traffic) of this (benchmarks/README.md, "Pair kernels")."""
     functions = (mobility_functions(r, a_i, a_j, level), mobility_functions(r, a_j, a_i, level))
-    return _frame_product(d, functions, x_j, level)
+    d = [d[..., c] for c in range(3)]
+    x_j = [x_j[..., c] for c in range(level_size(level))]
+    return jnp.stack(_frame_product(d, functions, x_j, level), axis=-1)
 
 
 @functools.cache
@@ -81,59 +82,76 @@ def _frame_entries(level: str):
 
 
 def _frame_product(d, functions, x, level: str):
-    """(..., k) Q X Q^T x for the pair frame of d and the block X of the scalar
-    ``functions`` (row, reverse mappings)."""
+    """Q X Q^T x for the pair frame of d and the block X of the scalar ``functions``
+    (row, reverse mappings): d a list of 3 arrays (the components), x of k, the result k.
+
+    Written component by component, every quantity a (...) array of pairs: the pairs
+    are then the arrays' minor axis, which XLA:CPU vectorises, where (..., 3, 3) forms
+    reduce over axes of length 3 (measured 3-4x slower for the same arithmetic)."""
     k = level_size(level)
-    p, pseudo = frame_reflection(d)  # (..., 3, 3): P for polar vectors, -H for pseudo-vectors
-    parts = [_apply_t(p, x[..., :3])]
+    p, pseudo = _frame_components(d)
+    local = _transform(p, x[:3], transpose=True)
     if k > 3:
-        parts.append(_apply_t(pseudo, x[..., 3:6]))
+        local += _transform(pseudo, x[3:6], transpose=True)
     if k > 6:
-        parts.append(_stresslet_to_frame(p, x[..., 6:]))
-    local = jnp.concatenate(parts, axis=-1) if len(parts) > 1 else parts[0]
+        local += _stresslet_rotation(p, x[6:], transpose=True)
     names = FUNCTION_NAMES[level]
     f = [functions[0][n] for n in names] + [functions[1][n] for n in names]
     rows = [None] * k
     for a, b, terms in _frame_entries(level):
-        value = sum(c * f[n] for n, c in terms) * local[..., b]
+        value = _combination([(f[n], c) for n, c in terms]) * local[b]
         rows[a] = value if rows[a] is None else rows[a] + value
-    zero = jnp.zeros_like(local[..., 0])
-    y = jnp.stack([zero if row is None else row for row in rows], axis=-1)
-    out = [_apply(p, y[..., :3])]
+    zero = jnp.zeros_like(local[0])
+    y = [zero if row is None else row for row in rows]
+    out = _transform(p, y[:3])
     if k > 3:
-        out.append(_apply(pseudo, y[..., 3:6]))
+        out += _transform(pseudo, y[3:6])
     if k > 6:
-        out.append(_stresslet_from_frame(p, y[..., 6:]))
-    return jnp.concatenate(out, axis=-1) if len(out) > 1 else out[0]
+        out += _stresslet_rotation(p, y[6:])
+    return out
 
 
-def _apply(m, v):  # (..., 3, 3) @ (..., 3)
-    return jnp.sum(m * v[..., None, :], axis=-1)
+def _combination(terms):
+    """sum c_n f_n for (array, coefficient) terms, skipping the unit coefficients' products."""
+    total = None
+    for value, c in terms:
+        term = value if c == 1.0 else (-value if c == -1.0 else c * value)
+        total = term if total is None else total + term
+    return total
 
 
-def _apply_t(m, v):  # (..., 3, 3)^T @ (..., 3)
-    return jnp.sum(m * v[..., :, None], axis=-2)
+def _frame_components(d):
+    """P and -H of :func:`jaxsd._mobility.frame_reflection` as 3 x 3 nested lists of
+    arrays: H = I - 2 v v^T / |v|^2, v = e_z - sigma d, P = sigma H."""
+    sigma = jnp.where(d[2] < 0.0, 1.0, -1.0).astype(d[2].dtype)
+    v = [-sigma * d[0], -sigma * d[1], 1.0 - sigma * d[2]]
+    two_over = 2.0 / (v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
+    h = [[(1.0 if i == j else 0.0) - two_over * v[i] * v[j] for j in range(3)] for i in range(3)]
+    return [[sigma * h[i][j] for j in range(3)] for i in range(3)], [
+        [-h[i][j] for j in range(3)] for i in range(3)
+    ]
 
 
-def _stresslet_matrix(s):  # (..., 5) -> (..., 3, 3): sum_m s_m B^m
-    return jnp.sum(s[..., :, None, None] * jnp.asarray(STRESSLET_BASIS, s.dtype), axis=-3)
+def _transform(m, v, transpose=False):
+    """m v (or m^T v) for a 3 x 3 nested list m and a list v of three arrays."""
+    if transpose:
+        return [m[0][a] * v[0] + m[1][a] * v[1] + m[2][a] * v[2] for a in range(3)]
+    return [m[a][0] * v[0] + m[a][1] * v[1] + m[a][2] * v[2] for a in range(3)]
 
 
-def _stresslet_vector(m):  # (..., 3, 3) -> (..., 5): B^m : M
-    return jnp.sum(m[..., None, :, :] * jnp.asarray(STRESSLET_BASIS, m.dtype), axis=(-2, -1))
-
-
-def _congruence(p, m):  # P^T M P
-    left = jnp.sum(p[..., :, :, None] * m[..., :, None, :], axis=-3)  # (P^T M)[a, j]
-    return jnp.sum(left[..., :, :, None] * p[..., None, :, :], axis=-2)
-
-
-def _stresslet_to_frame(p, s):  # S' = Q5^T S: P^T S P
-    return _stresslet_vector(_congruence(p, _stresslet_matrix(s)))
-
-
-def _stresslet_from_frame(p, s):  # S = Q5 S': P S' P^T
-    return _stresslet_vector(_congruence(jnp.swapaxes(p, -1, -2), _stresslet_matrix(s)))
+def _stresslet_rotation(p, s, transpose=False):
+    """The stresslet 5-vector s rotated: P^T S P (into the pair frame, ``transpose``) or
+    P S P^T (out of it), with S = sum_m s_m B^m and the result read as B^m : S'."""
+    basis = STRESSLET_BASIS
+    matrix = [[_combination([(s[m], basis[m, i, j]) for m in range(5) if basis[m, i, j] != 0])
+               for j in range(3)] for i in range(3)]  # fmt: skip
+    q = [[p[j][i] for j in range(3)] for i in range(3)] if transpose else p  # Q S Q^T
+    left = [[q[a][0] * matrix[0][j] + q[a][1] * matrix[1][j] + q[a][2] * matrix[2][j]
+             for j in range(3)] for a in range(3)]  # fmt: skip
+    rotated = [[left[a][0] * q[b][0] + left[a][1] * q[b][1] + left[a][2] * q[b][2]
+                for b in range(3)] for a in range(3)]  # fmt: skip
+    return [_combination([(rotated[i][j], basis[m, i, j]) for i in range(3) for j in range(3)
+                          if basis[m, i, j] != 0]) for m in range(5)]  # fmt: skip
 
 
 class DirectSumOperator(FarFieldOperator):
@@ -155,15 +173,21 @@ class DirectSumOperator(FarFieldOperator):
         if n < 2:
             return self_part
 
+        columns = [position[:, c] for c in range(3)]
+        parts = [x[:, c] for c in range(x.shape[1])]
+
         def row(i):
-            delta = position - position[i]  # x_j - x_i
+            # Component by component, the N partners on the minor axis (_frame_product).
             same = jnp.arange(n) == i
-            # Self pair: a stand-in distance keeps inf/nan out of the masked branch.
-            stand_in = jnp.asarray([2.0, 0.0, 0.0], x.dtype) * (radius[i] + radius)[:, None]
-            delta = jnp.where(same[:, None], stand_in, delta)
-            r = jnp.sqrt(jnp.sum(delta * delta, axis=-1))
-            y = pair_product(delta / r[:, None], r, radius[i], radius, x, level)
-            return jnp.sum(jnp.where(same[:, None], 0.0, y), axis=0)
+            # Self pair: a stand-in direction keeps inf/nan out of the masked branch.
+            delta = [jnp.where(same, 1.0 if c == 0 else 0.0, columns[c] - position[i, c])
+                     for c in range(3)]  # fmt: skip
+            r = jnp.sqrt(delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2])
+            r = jnp.where(same, 2.0 * (radius[i] + radius), r)
+            functions = (mobility_functions(r, radius[i], radius, level),
+                         mobility_functions(r, radius, radius[i], level))  # fmt: skip
+            y = _frame_product([c / r for c in delta], functions, parts, level)
+            return jnp.stack([jnp.sum(jnp.where(same, 0.0, c)) for c in y])
 
         pairs = jax.lax.map(row, jnp.arange(n), batch_size=min(self.chunk, n))
         return self_part + pairs

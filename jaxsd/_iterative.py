@@ -43,9 +43,11 @@ the whole mobile-mobile block, factored densely (for many mobile spheres close t
 other; O((n q)^3), meant for n q up to about 10^3). FSD uses an incomplete Cholesky
 factor of the same matrix for all-mobile suspensions.
 
-Solver: restarted GMRES (``lineax.GMRES``; the system is symmetric but indefinite, so CG
-does not apply to it), left-preconditioned, on the system divided by the largest entry
-of its right-hand side. Converged: the largest component of the preconditioned residual
+Solver: restarted GMRES (``jaxsd._gmres.GMRES``, a ``lineax`` solver that ends a cycle
+as soon as the preconditioned residual's 2-norm is below the tolerance; the system is
+symmetric but indefinite, so CG does not apply to it), left-preconditioned, on the
+system divided by the largest entry of its right-hand side. Converged: the largest
+component of the preconditioned residual
 K~^-1 (b - K^ x) is below ``tolerance`` (relative to the right-hand side's largest; the
 preconditioned residual approximates the error of the scaled unknowns); it is checked
 after the solve and reported in the result (``residual``, ``converged``), with the
@@ -63,6 +65,7 @@ or Ewald-summed, the scene's boundary); a matrix-free product plugs in unchanged
 from __future__ import annotations
 
 import abc
+import dataclasses
 from collections.abc import Callable
 
 import equinox as eqx
@@ -82,6 +85,7 @@ from ._constraint import (
     prescribed_load,
     sizes,
 )
+from ._gmres import GMRES
 from ._mobility import self_mobility_block
 from ._sparse_lubrication import (
     DEFAULT_CAPACITY,
@@ -89,6 +93,7 @@ from ._sparse_lubrication import (
     host_neighbours,
     host_pairs,
     jitted_pair_blocks,
+    listed_pairs,
     neighbour_candidates,
     pair_blocks,
 )
@@ -193,6 +198,7 @@ class IterativeSolution(ConstraintSolution):
     """A :class:`jaxsd._constraint.ConstraintSolution` with the solver's report.
 
     ``iterations``: GMRES restart cycles (at most ``restart`` Krylov products each);
+    ``products``: products with the far field, the final residual check included;
     ``residual``: largest component of the preconditioned residual relative to the
     right-hand side (the converged test); ``converged``: it is below the tolerance and
     the pair list held every neighbour; ``overflow``: a moving sphere had more partners
@@ -202,6 +208,22 @@ class IterativeSolution(ConstraintSolution):
     converged: Array
     overflow: Array
     state: tuple
+    products: Array
+
+
+class _System(eqx.Module):
+    """One solve's scaled system (:meth:`IterativeSolve.system`)."""
+
+    operator: lx.AbstractLinearOperator
+    preconditioner: lx.AbstractLinearOperator
+    rhs: tuple
+    size: Array
+    scale: Array
+    lubrication: SparseLubrication
+    overflow: Array
+    v_known: Array
+    lv_known: Array
+    forces_static: Array
 
 
 class IterativeSolve(AbstractConstraint):
@@ -220,7 +242,14 @@ class IterativeSolve(AbstractConstraint):
         preconditioner: :class:`BlockDiagonal` (default) or :class:`MobileCholesky`.
         far_field: ``(boundary, position, radius, level) -> (x -> M^inf x)`` (default
             :func:`dense_far_field`).
-        capacity: partners listed per moving sphere (default 64; an overflow is reported).
+        capacity: the pair list's room per moving sphere: it holds ``capacity`` times the
+            number of moving spheres pairs within the lubrication range, each pair once;
+            more is an overflow, reported. Default None: measured from the concrete scene
+            by :meth:`for_scene` (``jaxsd.velocities`` and ``jaxsd.simulate`` call it),
+            room for twice the pairs at the start, plus 8; 64 per moving sphere where it
+            cannot be measured (a traced scene). Every slot costs a pair kernel per
+            evaluation: on the 256 all-mobile spheres of the shared benchmark scene (~580
+            pairs) 64 slots per sphere took 84 ms of an FTS evaluation's lubrication.
         throw: raise (``eqx.error_if``) on an unconverged solve or an overflow (default);
             False returns the answer flagged (``converged`` False).
     """
@@ -230,7 +259,7 @@ class IterativeSolve(AbstractConstraint):
     restart: int = eqx.field(static=True, default=30)
     preconditioner: AbstractPreconditioner = BlockDiagonal()
     far_field: Callable = eqx.field(static=True, default=dense_far_field)
-    capacity: int = eqx.field(static=True, default=DEFAULT_CAPACITY)
+    capacity: int | None = eqx.field(static=True, default=None)
     throw: bool = eqx.field(static=True, default=True)
 
     def __check_init__(self):
@@ -238,11 +267,36 @@ class IterativeSolve(AbstractConstraint):
             raise ValueError(f"IterativeSolve tolerance must lie in (0, 1); got {self.tolerance!r}")
         for name in ("max_steps", "restart", "capacity"):
             value = getattr(self, name)
+            if name == "capacity" and value is None:
+                continue
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"IterativeSolve {name} must be a positive int; got {value!r}")
         if not isinstance(self.preconditioner, AbstractPreconditioner):
             raise TypeError("IterativeSolve preconditioner must be BlockDiagonal() or "
                             f"MobileCholesky(); got {self.preconditioner!r}")  # fmt: skip
+
+    @property
+    def _capacity(self) -> int:
+        return DEFAULT_CAPACITY if self.capacity is None else self.capacity
+
+    def for_scene(self, scene, model):
+        """The pair list's room measured from the concrete scene (``capacity=None``; see
+        the class docstring); itself otherwise."""
+        from ._scene import _is_concrete
+
+        if self.capacity is not None or not model.lubrication:
+            return self
+        if not _is_concrete(scene.mobile, scene.fixed, scene.radius):
+            return self
+        moving = scene.n_mobile + np.asarray(scene.moving_fixed, dtype=np.int64)
+        rows = np.concatenate([np.arange(scene.n_mobile), moving]).astype(np.int64)
+        if rows.size == 0:
+            return self
+        position = np.concatenate([np.asarray(scene.mobile), np.asarray(scene.fixed)])
+        pairs = listed_pairs(position, np.asarray(scene.radius), rows,
+                             model.lubrication_range, scene.box)  # fmt: skip
+        room = -(-(2 * pairs + 8) // rows.size)  # ceil
+        return dataclasses.replace(self, capacity=int(room))
 
     @property
     def warm_start(self) -> bool:
@@ -293,7 +347,8 @@ class IterativeSolve(AbstractConstraint):
         else:  # traced (e.g. under jaxsd.velocities' jit): the same search, by callback
             count = len(static)
             partners, overflow = host_neighbours(x_s, a_s, model.lubrication_range,
-                                                 scene.box, self.capacity)  # fmt: skip
+                                                 scene.box, max(DEFAULT_CAPACITY,
+                                                 self._capacity))  # fmt: skip
             own = np.repeat(np.arange(count), partners.shape[1])
             partners = partners.reshape(-1)
             valid = partners > jnp.asarray(own)  # each pair once; padding (count) excluded
@@ -306,9 +361,10 @@ class IterativeSolve(AbstractConstraint):
         lub = SparseLubrication(jnp.asarray(pi), jnp.asarray(pj), blocks, len(static))
         return dict(forces_static=forces.at[static].set(lub(v_s)))
 
-    def solve(self, cache, scene, mobile, t, model, guess=None, initial=None) -> IterativeSolution:
-        """The solution at mobile centres ``mobile`` and time ``t``; ``guess``: gluing
-        forces (n_fixed, q) to start from, or ``initial``: a previous ``state``."""
+    def system(self, cache, scene, mobile, t, model) -> _System:
+        """The scaled saddle-point system of one solve (module docstring): its operator
+        K^, the preconditioner K~^-1 (``lineax`` operators on (lambda^, V^)) and the
+        right-hand side, with what :meth:`solve` needs to undo the scaling."""
         if cache is None:
             cache = self.prepare(scene, model)
         k, q = sizes(model)
@@ -326,7 +382,6 @@ class IterativeSolve(AbstractConstraint):
             far = lambda x: self_diag * x  # noqa: E731
 
         lub, overflow = self._moving_pairs(scene, position, radius, model)
-        forces_static = cache["forces_static"]
 
         def pad(v):  # (count, q) -> (count, k)
             return jnp.pad(v, ((0, 0), (0, k - q)))
@@ -357,41 +412,61 @@ class IterativeSolve(AbstractConstraint):
             u_hat = s_inverse(-r_2 - r_1[:n, :q])
             return r_1.at[:n, :q].add(u_hat), u_hat
 
+        structure = jax.eval_shape(lambda: b)
+        return _System(
+            operator=lx.FunctionLinearOperator(operator, structure, tags=lx.symmetric_tag),
+            preconditioner=lx.FunctionLinearOperator(preconditioner, structure,
+                                                     tags=lx.symmetric_tag),
+            rhs=b, size=size, scale=scale, lubrication=lub, overflow=overflow,
+            v_known=v_known, lv_known=lv_known, forces_static=cache["forces_static"],
+        )  # fmt: skip
+
+    def solve(self, cache, scene, mobile, t, model, guess=None, initial=None) -> IterativeSolution:
+        """The solution at mobile centres ``mobile`` and time ``t``; ``guess``: gluing
+        forces (n_fixed, q) to start from, or ``initial``: a previous ``state``."""
+        k, q = sizes(model)
+        n = scene.n_mobile
+        count = n + scene.n_fixed
+        system = self.system(cache, scene, mobile, t, model)
+        b, size, scale, lub = system.rhs, system.size, system.scale, system.lubrication
+        scale_u = scale[:n, :q]
         if initial is not None:
             y0 = (initial[0] / size, initial[1] / size)
         elif guess is not None:
-            lam = jnp.zeros((count, k)).at[n:, :q].set(guess - lv_known[n:] - forces_static)
+            lam = (
+                jnp.zeros((count, k))
+                .at[n:, :q]
+                .set(guess - system.lv_known[n:] - system.forces_static)
+            )
             y0 = (lam * scale / size, jnp.zeros((n, q)))
         else:
             y0 = jax.tree_util.tree_map(jnp.zeros_like, b)
         y0 = jax.lax.stop_gradient(y0)
 
-        structure = jax.eval_shape(lambda: b)
-        op = lx.FunctionLinearOperator(operator, structure, tags=lx.symmetric_tag)
-        pre = lx.FunctionLinearOperator(preconditioner, structure, tags=lx.symmetric_tag)
-        solver = lx.GMRES(rtol=0.0, atol=self.tolerance, max_steps=self.max_steps + 1,
-                          restart=self.restart)  # fmt: skip
-        sol = lx.linear_solve(op, b, solver, options=dict(preconditioner=pre, y0=y0),
-                              throw=False)  # fmt: skip
+        solver = GMRES(tolerance=self.tolerance, restart=self.restart, max_cycles=self.max_steps)
+        options = dict(preconditioner=system.preconditioner, y0=y0)
+        sol = lx.linear_solve(system.operator, b, solver, options=options, throw=False)
         x = sol.value
-        # The converged test, done here (lineax's own also asks the last cycle's update
-        # to be small, and counts its first, dummy pass as a step).
-        r = jax.lax.stop_gradient(jax.tree_util.tree_map(jnp.subtract, b, operator(x)))
-        pr = preconditioner(r)
+        # The converged test, on the largest component (GMRES stops on the 2-norm, which
+        # bounds it).
+        r = jax.tree_util.tree_map(jnp.subtract, b, system.operator.mv(x))
+        pr = system.preconditioner.mv(jax.lax.stop_gradient(r))
         residual = jnp.maximum(jnp.max(jnp.abs(pr[0])), jnp.max(jnp.abs(pr[1]), initial=0.0))
+        overflow = system.overflow
         converged = (residual <= self.tolerance) & jnp.logical_not(overflow)
 
         lam = x[0] * size / scale
         u = scale_u * x[1] * size
-        v_all = v_known.at[:n].set(u)
-        gluing = lam[n:, :q] + lub(v_all)[n:] + forces_static
+        v_all = system.v_known.at[:n].set(u)
+        gluing = lam[n:, :q] + lub(v_all)[n:] + system.forces_static
         if self.throw:
             u = eqx.error_if(u, overflow, _OVERFLOW)
             u = eqx.error_if(u, residual > self.tolerance, _UNCONVERGED)
         state = jax.lax.stop_gradient((x[0] * size, x[1] * size))
         return IterativeSolution(
-            motion=u, gluing=gluing, iterations=sol.stats["num_steps"] - 1,
+            motion=u, gluing=gluing, iterations=sol.stats["num_steps"],
             residual=residual, converged=converged, overflow=overflow, state=state,
+            products=sol.stats["products"] + 1,
         )  # fmt: skip
 
     def _moving_pairs(self, scene, position, radius, model):
@@ -410,7 +485,7 @@ class IterativeSolve(AbstractConstraint):
         # A pair of two moving spheres is listed once, from the one listed first.
         pi, pj, valid, overflow = neighbour_candidates(
             position, radius, rows, rank, model.lubrication_range,
-            separation=scene.separation, capacity=self.capacity,
+            separation=scene.separation, total=self._capacity * rows.size,
         )  # fmt: skip
         blocks = pair_blocks(position, radius, pi, pj, model, boundary=scene.boundary,
                              uniform=scene.uniform_radius, velocity_only=True)  # fmt: skip

@@ -20,10 +20,11 @@ Pair lists, two ways:
 
 * :func:`host_pairs`: scipy's ``cKDTree`` on concrete centres (periodic boxes through its
   ``boxsize``), once per static bed; the fixed-fixed pairs of a still bed never change.
-* :func:`neighbour_candidates`: a jit-friendly list of fixed capacity per listed sphere
-  (the ``capacity`` nearest partners by ``jax.lax.top_k``, each flagged valid when within
-  range), for the pairs that involve a moving sphere; it reports an overflow flag when a
-  sphere has more partners within range than its capacity (a caller must not ignore it).
+* :func:`neighbour_candidates`: a jit-friendly list for the pairs that involve a moving
+  sphere, of fixed capacity per listed sphere (the ``capacity`` nearest partners by
+  ``jax.lax.top_k``, each flagged valid when within range) or of a fixed total room
+  (the valid pairs compacted by ``jnp.nonzero``); it reports an overflow flag when the
+  pairs within range do not fit (a caller must not ignore it).
 
 Components ``c``: the grand components k (3, 6, 11 at "F", "FT", "FTS") or, with
 ``velocity_only``, the force-velocity components q (3 or 6) that the constraint solves
@@ -184,6 +185,38 @@ def host_pairs(position, radius, lubrication_range: float, box=None) -> np.ndarr
     return pairs[np.lexsort((pairs[:, 1], pairs[:, 0]))].astype(np.int64)
 
 
+def listed_pairs(position, radius, rows, lubrication_range: float, box=None) -> int:
+    """How many pairs within the lubrication range involve a sphere of ``rows`` (each
+    pair once), on the host: ``cKDTree`` balls around the listed spheres only, of radius
+    ``range (a_i + a_max) / 2`` (an upper bound where radii differ)."""
+    from scipy.spatial import cKDTree
+
+    rows = np.asarray(rows, dtype=np.int64)
+    x = np.asarray(position, dtype=float)
+    n = x.shape[0]
+    if rows.size == 0 or n < 2:
+        return 0
+    a = np.broadcast_to(np.asarray(radius, dtype=float), (n,))
+    reach = 0.5 * lubrication_range * (a[rows] + np.max(a))
+    if box is None:
+        tree = cKDTree(x)
+        points = x[rows]
+    else:
+        side = np.asarray(box, dtype=float)
+        wrapped = np.mod(x, side)
+        wrapped = np.where(wrapped >= side, 0.0, wrapped)
+        tree = cKDTree(wrapped, boxsize=side)
+        points = wrapped[rows]
+    listed = np.zeros(n, dtype=bool)
+    listed[rows] = True
+    count = 0
+    for row, partners in zip(rows, tree.query_ball_point(points, reach), strict=True):
+        partners = np.asarray(partners, dtype=np.int64)
+        # A pair of two listed spheres is counted from the smaller index only.
+        count += int(np.sum((partners != row) & (~listed[partners] | (partners > row))))
+    return count
+
+
 def host_neighbours(position, radius, lubrication_range: float, box=None,
                     capacity: int = DEFAULT_CAPACITY):  # fmt: skip
     """Jit-friendly :func:`host_pairs`: each sphere's partners, by ``cKDTree`` on the host.
@@ -229,8 +262,9 @@ def host_neighbours(position, radius, lubrication_range: float, box=None,
 
 
 def neighbour_candidates(position, radius, rows, rank, lubrication_range, *, separation,
-                         capacity=DEFAULT_CAPACITY):  # fmt: skip
-    """Jit-friendly pair list: for each listed sphere its ``capacity`` nearest partners.
+                         capacity=DEFAULT_CAPACITY, total=None):  # fmt: skip
+    """Jit-friendly pair list: for each listed sphere its ``capacity`` nearest partners,
+    or (``total`` given) the first ``total`` pairs within range of all listed spheres.
 
     Arguments:
         position: (N, 3) centres (may be traced).
@@ -241,12 +275,17 @@ def neighbour_candidates(position, radius, rows, rank, lubrication_range, *, sep
             sphere is not its own partner and a pair of listed spheres is listed once).
         lubrication_range: pairs with s = 2 r / (a_i + a_j) below it are valid.
         separation: ``scene.separation`` (minimum image in a periodic box).
-        capacity: partners kept per row (at most N).
+        capacity: partners kept per row (at most N), when ``total`` is None.
+        total: room for pairs in all: the valid pairs compacted into one list of that
+            length (``jnp.nonzero`` with a static size) instead of ``capacity`` slots per
+            row. A row's slots are mostly empty where the pairs of two listed spheres are
+            listed once (all spheres mobile: ~1 in 8 slots used at capacity 18, each slot
+            a pair kernel), so the compacted list is the cheaper one there.
 
     Returns:
-        ``(pair_i, pair_j, valid, overflow)``: (R K,) indices and validity, K = capacity
-        clipped to N, and a scalar bool, True when some row has more valid partners than
-        K (its farthest ones would be dropped).
+        ``(pair_i, pair_j, valid, overflow)``: (R K,) (or (total,)) indices and validity,
+        K = capacity clipped to N, and a scalar bool, True when some row has more valid
+        partners than K (or the pairs are more than ``total``: the list dropped some).
     """
     rows = np.asarray(rows, dtype=np.int64)
     n = position.shape[0]
@@ -260,6 +299,15 @@ def neighbour_candidates(position, radius, rows, rank, lubrication_range, *, sep
     # spheres in a large bed).
     exclude = jnp.asarray(np.asarray(rank))[None, :] <= jnp.arange(rows.size)[:, None]
     within = jnp.logical_and(r2 < reach * reach, jnp.logical_not(exclude))
+    if total is not None:
+        found = jnp.sum(within)
+        row, partner = jnp.nonzero(within, size=total, fill_value=0)
+        valid = jnp.arange(total) < found
+        pair_i = jnp.asarray(rows)[row]
+        # Empty slots: a pair of the row's sphere with itself stays out of every kernel's
+        # way (masked by ``valid``; a distinct stand-in partner keeps its blocks finite).
+        partner = jnp.where(valid, partner, jnp.where(pair_i == 0, 1, 0))
+        return pair_i, partner, valid, found > total
     overflow = jnp.any(jnp.sum(within, axis=1) > min(capacity, n))
     key = jnp.where(exclude, jnp.inf, r2)
     if capacity >= n:

@@ -21,7 +21,12 @@ from jaxsd._iterative import (
 )
 from jaxsd._mobility import grand_mobility
 from jaxsd._resistance import grand_resistance_matrix
-from jaxsd._sparse_lubrication import host_pairs, neighbour_candidates, sparse_lubrication
+from jaxsd._sparse_lubrication import (
+    host_pairs,
+    listed_pairs,
+    neighbour_candidates,
+    sparse_lubrication,
+)
 
 LEVELS = ("F", "FT", "FTS")
 
@@ -122,6 +127,19 @@ def test_neighbour_list_finds_every_pair_and_flags_an_overflow(periodic_scene):
     assert found == expected
     assert not bool(overflow)
     assert bool(find(position, 2)[3])  # more partners within range than a capacity of 2
+    # The compacted list (a total room): the same pairs; an overflow when they do not fit.
+    compact = jax.jit(lambda x, total: neighbour_candidates(
+        x, scene.radius, np.arange(n), rank, 4.0, separation=scene.separation,
+        total=total), static_argnums=1)  # fmt: skip
+    pi, pj, valid, overflow = (np.asarray(a) for a in compact(position, len(expected) + 5))
+    assert {(int(i), int(j)) for i, j in zip(pi[valid], pj[valid], strict=True)} == expected
+    assert valid.sum() == len(expected) and not bool(overflow)
+    assert np.all(pi != pj)  # empty slots hold a distinct stand-in partner
+    assert bool(compact(position, len(expected) - 1)[3])
+    # The measured room of IterativeSolve.for_scene counts the same pairs.
+    assert listed_pairs(position, 1.0, np.arange(n), 4.0, scene.box) == len(expected)
+    measured = IterativeSolve().for_scene(scene, jaxsd.StokesianDynamics(level="FT"))
+    assert measured.capacity * n >= 2 * len(expected)
 
 
 @pytest.mark.tier2  # the lubrication kernel compiled twice, about 20 s
@@ -144,16 +162,42 @@ def _direct(scene, model):
     return solve(de, de.prepare(scene, model), scene, scene.mobile, 0.0, model)
 
 
-def _assert_agrees(it, ref, tolerance):
-    # The converged test bounds the preconditioned residual, relative to the right-hand
-    # side; the error it leaves in velocities and forces is within a small multiple of it
-    # (measured: at or below tolerance on every scene here).
+def _assert_agrees(solver, scene, model, it, ref):
+    """The GMRES answer ``it`` against the direct elimination ``ref``, in two steps that
+    need no measured factor. (1) The exact solution x* of the scaled saddle-point system
+    (dense NumPy solve) gives the direct elimination's velocities and gluing forces to
+    rounding: the formulation is right. (2) GMRES's x is within what its residual allows:
+    x - x* = A^-1 r for the preconditioned operator A = K~^-1 K^ and the preconditioned
+    residual r, so |x - x*|_2 <= |r|_2 / sigma_min(A) <= sqrt(dim) residual / sigma_min(A)
+    (the reported residual is r's largest component). The velocity error itself can then
+    exceed the tolerance by the conditioning of A: measured up to ~30x where two mobile
+    spheres nearly touch (the test below)."""
     assert bool(it.converged)
-    assert float(it.residual) <= tolerance
+    assert float(it.residual) <= solver.tolerance
+    system = solver.system(solver.prepare(scene, model), scene, scene.mobile, 0.0, model)
+    k_hat = np.asarray(system.operator.as_matrix())
+    a = np.asarray(system.preconditioner.as_matrix()) @ k_hat
+    b = np.concatenate([np.asarray(part).reshape(-1) for part in system.rhs])
+    exact = np.linalg.solve(k_hat, b)
+    size = float(system.size)
+    x = np.concatenate([np.asarray(part).reshape(-1) for part in it.state]) / size
+    sigma_min = np.linalg.svd(a, compute_uv=False).min()
+    allowed = np.sqrt(a.shape[0]) * float(it.residual) / sigma_min
+    assert np.linalg.norm(x - exact) <= allowed * (1.0 + 1e-8) + 1e-14 * np.linalg.norm(exact)
+
+    n, q = it.motion.shape
+    scale = np.asarray(system.scale)
+    lam_count = scale.shape[0] * scale.shape[1]
+    lam = exact[:lam_count].reshape(scale.shape) * size / scale
+    u = scale[:n, :q] * exact[lam_count:].reshape(n, q) * size
+    v_all = np.asarray(system.v_known).copy()
+    v_all[:n] = u
+    gluing = lam[n:, :q] + np.asarray(system.lubrication(jnp.asarray(v_all)))[n:]
+    gluing = gluing + np.asarray(system.forces_static)
     speed = np.max(np.abs(ref.motion))
     force = np.max(np.abs(ref.gluing))
-    np.testing.assert_allclose(it.motion, ref.motion, rtol=0, atol=10 * tolerance * speed)
-    np.testing.assert_allclose(it.gluing, ref.gluing, rtol=0, atol=10 * tolerance * force)
+    np.testing.assert_allclose(u, ref.motion, rtol=0, atol=1e-11 * speed)
+    np.testing.assert_allclose(gluing, ref.gluing, rtol=0, atol=1e-11 * force)
 
 
 TOLERANCE = 1e-9
@@ -168,7 +212,7 @@ def test_agrees_with_direct_elimination_on_2d_11(level):
     scene = scenes.two_d_11(4.5, 0.0, 0.3)
     model = jaxsd.StokesianDynamics(level=level)
     it = iterative_solve(scene, model=model, solver=SOLVER)
-    _assert_agrees(it, _direct(scene, model), TOLERANCE)
+    _assert_agrees(SOLVER, scene, model, it, _direct(scene, model))
 
 
 @pytest.mark.tier2  # two Ewald-summed dense paths and the solve, about 30 s to compile
@@ -176,7 +220,7 @@ def test_agrees_with_direct_elimination_on_2d_11(level):
 def test_agrees_with_direct_elimination_in_a_periodic_packing(periodic_scene, level):
     model = jaxsd.StokesianDynamics(level=level)
     it = iterative_solve(periodic_scene, model=model, solver=SOLVER)
-    _assert_agrees(it, _direct(periodic_scene, model), TOLERANCE)
+    _assert_agrees(SOLVER, periodic_scene, model, it, _direct(periodic_scene, model))
 
 
 @pytest.mark.tier2  # two compilations of the solve and the direct path, about 25 s
@@ -190,7 +234,7 @@ def test_several_mobile_spheres_close_together(preconditioner):
     model = jaxsd.StokesianDynamics(level="FT")
     solver = IterativeSolve(tolerance=TOLERANCE, preconditioner=preconditioner)
     it = iterative_solve(scene, model=model, solver=solver)
-    _assert_agrees(it, _direct(scene, model), TOLERANCE)
+    _assert_agrees(solver, scene, model, it, _direct(scene, model))
 
 
 @pytest.mark.tier2  # the public velocities path compiles both methods anew, about 20 s
@@ -241,6 +285,7 @@ def test_warm_start_from_the_previous_solution():
     again = iterative_solve(scene, model=model, solver=SOLVER, initial=cold.state)
     assert bool(again.converged)
     assert int(again.iterations) < int(cold.iterations)
+    assert int(again.products) < int(cold.products)
     np.testing.assert_allclose(again.motion, cold.motion, rtol=0, atol=1e-12)
     # A step later: the mobile sphere moved a little, started from the last state; the
     # same answer as a cold start, in no more cycles.
