@@ -406,8 +406,8 @@ def _run_batch(scene, mobile0, t0, t1, rtol, atol, ts, config, batch_size=None):
 
 def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, save_velocities,
             has_ts, adjoint, planar_ok, on_overlap, contact=None) -> _Config:  # fmt: skip
-    from ._constraint import DirectElimination
     from ._contact import WithContact, check_contact
+    from ._iterative import default_constraint
     from ._models import StokesianDynamics, check_model
     from ._scene import check_box, check_scene_argument, check_size_ratios
 
@@ -425,7 +425,8 @@ def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, sa
     check_contact(contact)
     if solver is not None and not isinstance(solver, diffrax.AbstractSolver):
         raise TypeError(f"simulate: solver must be a diffrax solver, got {solver!r}")
-    constraint = DirectElimination() if constraint is None else constraint
+    if constraint is None:
+        constraint = default_constraint(scene, model)
     if contact is not None:
         constraint = WithContact(constraint, contact)
 
@@ -675,7 +676,8 @@ def simulate(
         t1, t0: end and start times (t0 default 0).
         model, constraint: as for :func:`jaxsd.velocities` (an :class:`jaxsd.AbstractModel`
             and an :class:`jaxsd.AbstractConstraint`; defaults ``StokesianDynamics()`` and
-            ``DirectElimination()``).
+            ``DirectElimination()``, or the matrix-free ``IterativeSolve`` for 48 or more
+            mobile spheres in unbounded fluid).
         rtol, atol: step-size controller tolerances on the positions (default 1e-6, 1e-8).
         solver: a diffrax solver (default ``diffrax.Tsit5()``; ``Dopri5`` works too).
         max_steps: solver step limit, default 4096 (the run then ends with

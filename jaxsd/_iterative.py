@@ -81,6 +81,7 @@ from ._constraint import (
     MEMORY_FACTORS,
     AbstractConstraint,
     ConstraintSolution,
+    DirectElimination,
     fixed_motion,
     prescribed_load,
     sizes,
@@ -104,6 +105,7 @@ __all__ = [
     "IterativeSolution",
     "IterativeSolve",
     "MobileCholesky",
+    "default_constraint",
     "dense_far_field",
     "iterative_solve",
     "matrix_free_far_field",
@@ -531,3 +533,30 @@ def iterative_solve(scene, *, model=None, solver: IterativeSolve | None = None, 
     if cache is None:
         cache = solver.prepare(scene, model)
     return _iterative_solve(solver, cache, scene, model, jnp.asarray(t, dtype=float), initial)
+
+
+#: Mobile spheres from which ``constraint=None`` means the matrix-free solve in an
+#: unbounded scene (:func:`default_constraint`). Measured per evaluation on all-mobile
+#: scenes (FTS + lubrication, phi = 0.1; benchmarks/README.md, "All spheres mobile"):
+#: direct elimination 2.1, 4.6, 9.4, 64.7, 87.9 ms against this solve's 2.0, 1.8, 5.6,
+#: 5.5, 10.2 ms at 16, 24, 32, 48, 64 spheres; its first call compiles ~4 s longer,
+#: which 48 spheres repay in ~70 evaluations (a trajectory's first dozen steps).
+MATRIX_FREE_FROM = 48
+
+_DIRECT = DirectElimination()
+_MATRIX_FREE = IterativeSolve(far_field=matrix_free_far_field)
+
+
+def default_constraint(scene, model=None) -> AbstractConstraint:
+    """The constraint strategy of ``constraint=None`` in :func:`jaxsd.velocities` and
+    :func:`jaxsd.simulate`: :class:`DirectElimination` (exact), or, for
+    :data:`MATRIX_FREE_FROM` or more mobile spheres in an unbounded scene with
+    hydrodynamic interactions, ``IterativeSolve(far_field=matrix_free_far_field)`` (GMRES
+    to 1e-8, chunked direct far field: O(N^2) work, O(N) memory; 21x faster than the direct
+    elimination at 256 all-mobile spheres). Periodic scenes keep the direct elimination:
+    their matrix-free far field (spectral Ewald) costs 0.5-5 s a product at these sizes."""
+    if scene.n_mobile < MATRIX_FREE_FROM or scene.box is not None:
+        return _DIRECT
+    if model is not None and not model.interactions:
+        return _DIRECT
+    return _MATRIX_FREE

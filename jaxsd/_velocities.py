@@ -12,7 +12,7 @@ import numpy as np
 from jaxtyping import Array
 
 from ._compile import COMPILER_OPTIONS, _at_top_level, _Notice, jit
-from ._constraint import AbstractConstraint, DirectElimination, check_memory, sizes
+from ._constraint import AbstractConstraint, check_memory, sizes
 from ._contact import AbstractContact
 from ._custom_types import (
     BoolScalar,
@@ -23,6 +23,7 @@ from ._custom_types import (
     MobileArray,
     RealScalarLike,
 )
+from ._iterative import default_constraint
 from ._models import AbstractModel, StokesianDynamics, check_model
 from ._scene import Scene, check_box, check_scene_argument, check_size_ratios, surface_gap
 
@@ -120,7 +121,9 @@ def velocities(
         model: the hydrodynamic model, an :class:`jaxsd.AbstractModel` (default
             ``StokesianDynamics()``: FTS + lubrication).
         constraint: how the fixed spheres are held, an :class:`jaxsd.AbstractConstraint`
-            (default :class:`DirectElimination`).
+            (default :class:`DirectElimination`; for 48 or more mobile spheres in
+            unbounded fluid the matrix-free ``IterativeSolve``, faster there:
+            :func:`jaxsd._iterative.default_constraint`).
         t: time (matters only for prescribed motion).
         guess: (n_fixed, 6) (3 at level "F") gluing forces and torques to warm-start
             :class:`GluingForces` with; ignored by the direct methods.
@@ -141,9 +144,9 @@ def velocities(
             the likely causes. No NaN is returned silently.
     """
     model = _DEFAULT_MODEL if model is None else model
-    constraint = _DEFAULT_CONSTRAINT if constraint is None else constraint
     if not isinstance(scene, Scene):
         check_scene_argument(scene, "velocities")  # raises the TypeError
+    constraint = default_constraint(scene, model) if constraint is None else constraint
     # A repeated call on the same bed objects (a loop that moves the mobile spheres with
     # ``scene.replace`` or ``eqx.tree_at`` keeps them) skips the checks and the bed's
     # value key: they ran on these very objects, and JAX arrays cannot change.
@@ -261,7 +264,6 @@ _PREPARED_SIZE = 8
 _RECENT = _Recent()
 _UNCACHED = object()
 _DEFAULT_MODEL = StokesianDynamics()
-_DEFAULT_CONSTRAINT = DirectElimination()
 
 
 class _Kernel:

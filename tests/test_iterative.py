@@ -451,3 +451,30 @@ def test_a_dense_solve_too_large_for_the_memory_is_refused_before_it_starts(monk
     # 10^4 bed spheres at FTS: the direct elimination's estimate, 1.4 TB.
     big = DirectElimination().memory_estimate(_Counts(1, 10**4), jaxsd.StokesianDynamics())
     assert big == 8 * int(14.0 * (11 * 10**4) ** 2)
+
+
+def test_many_mobile_spheres_in_unbounded_fluid_default_to_the_matrix_free_solve():
+    # constraint=None: the direct elimination below MATRIX_FREE_FROM mobile spheres and in
+    # periodic cells; from there in unbounded fluid the matrix-free GMRES solve (faster
+    # there, benchmarks/README.md), which gives the direct elimination's velocities to its
+    # tolerance (1e-8) times the conditioning of the preconditioned system (measured up to
+    # ~30 near contact: 100 x the tolerance is the bound checked; gaps here >= 0.4).
+    from jaxsd._iterative import MATRIX_FREE_FROM, default_constraint
+
+    rng = np.random.default_rng(5)
+    grid = np.stack(np.meshgrid(range(4), range(4), range(3), indexing="ij"), -1)
+    x = 3.0 * grid.reshape(-1, 3) + rng.uniform(-0.3, 0.3, (48, 3))
+    assert len(x) == MATRIX_FREE_FROM
+    model = jaxsd.StokesianDynamics(level="F")
+    push = np.tile([1.0, 0.0, 0.0], (48, 1))  # (a uniform flow alone moves them rigidly)
+    scene = jaxsd.Scene(mobile=x, flow=(0.0, 0.0, 0.0), external_force=push)
+    assert isinstance(default_constraint(scene, model), IterativeSolve)
+    assert isinstance(default_constraint(jaxsd.Scene(mobile=x[:-1]), model), DirectElimination)
+    periodic = jaxsd.Scene(mobile=x, box=(13.0, 13.0, 10.0))
+    assert isinstance(default_constraint(periodic, model), DirectElimination)
+    assert isinstance(default_constraint(scene, jaxsd.StokesDrag()), DirectElimination)
+    auto = jaxsd.velocities(scene, model=model)
+    direct = jaxsd.velocities(scene, model=model, constraint=DirectElimination())
+    assert int(auto.iterations) >= 1 and bool(auto.converged)
+    speed = float(np.max(np.abs(direct.velocity)))
+    np.testing.assert_allclose(auto.velocity, direct.velocity, rtol=0, atol=1e-6 * speed)
