@@ -39,6 +39,9 @@ sys.path.insert(0, str(HERE))
 from bench_jfsd import DEFAULT_FILES, DEFAULT_PYTHON, SETUP, SHARED, check_jfsd, run_worker  # noqa: E402
 
 OUT = HERE / "suspension.json"
+#: JFSD's GMRES tolerance (jfsd 0.2.2, ``solver.solve_linear_system_open``: tol=1e-5,
+#: restart 25): jaxsd is also timed at it, beside its own default (1e-8).
+JFSD_TOLERANCE = 1e-5
 
 
 def draw(n: int, phi: float = 0.1, gap: float = 0.5, seed: int = 0):
@@ -143,6 +146,11 @@ def main(argv=None) -> int:
                 record = dict(load_before=os.getloadavg()[0])
                 first, best, v, cycles = time_jaxsd(x, None, args.repeat)
                 record.update(jaxsd_first_s=first, jaxsd_eval_s=best, gmres_cycles=cycles)
+                matched = jaxsd.IterativeSolve(tolerance=JFSD_TOLERANCE,
+                                               far_field=jaxsd.matrix_free_far_field)  # fmt: skip
+                m_first, m_best, m_v, _ = time_jaxsd(x, matched, args.repeat)
+                record.update(matched_first_s=m_first, matched_eval_s=m_best,
+                              matched_vs_default=relative(m_v, v))  # fmt: skip
                 if n <= args.direct_up_to:
                     d_first, d_best, d_v, _ = time_jaxsd(x, jaxsd.DirectElimination(),
                                                          min(args.repeat, 3))  # fmt: skip
@@ -162,12 +170,14 @@ def main(argv=None) -> int:
                     flush=True)  # fmt: skip
     for row in rows.values():
         for key in ("jaxsd_eval_s", "jaxsd_first_s", "jfsd_step_s", "jfsd_solve_s",
-                    "jfsd_compile_s", "direct_eval_s", "direct_first_s"):  # fmt: skip
+                    "jfsd_compile_s", "direct_eval_s", "direct_first_s", "matched_eval_s",
+                    "matched_first_s"):  # fmt: skip
             values = [r[key] for r in row["rounds"] if key in r]
             if values:
                 row[key] = min(values)
         row["ratio_step"] = row["jfsd_step_s"] / row["jaxsd_eval_s"]
         row["ratio_solve"] = row["jfsd_solve_s"] / row["jaxsd_eval_s"]
+        row["ratio_step_matched"] = row["jfsd_step_s"] / row["matched_eval_s"]
         out["rows"].append(row)
     args.out.write_text(json.dumps(out, indent=1))
 

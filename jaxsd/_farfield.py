@@ -42,9 +42,10 @@ from ._spectral_ewald import spectral_ewald_operator
 
 __all__ = ["FarFieldOperator", "DirectSumOperator", "farfield_operator", "pair_product"]
 
-#: Bytes of pair blocks a direct-sum chunk may hold at once (rows x N x k x k doubles, a
-#: few temporaries each); sets the chunk size, not the result.
-DIRECT_SUM_CHUNK_BYTES = 32 * 2**20
+#: Pairs a direct-sum chunk computes at once (rows x N; some 45 temporaries of one double
+#: per pair at FTS, ~6 MB): sets the chunk size, not the result. Measured at N = 1024,
+#: FTS: 136 ms a product with 5 rows a chunk, 97-107 ms with 10-80 (2-core CPU).
+DIRECT_SUM_CHUNK_PAIRS = 16384
 
 
 # --------------------------------------------------------------------------------------
@@ -187,15 +188,14 @@ class DirectSumOperator(FarFieldOperator):
             functions = (mobility_functions(r, radius[i], radius, level),
                          mobility_functions(r, radius, radius[i], level))  # fmt: skip
             y = _frame_product([c / r for c in delta], functions, parts, level)
-            return jnp.stack([jnp.sum(jnp.where(same, 0.0, c)) for c in y])
+            return jnp.sum(jnp.where(same, 0.0, jnp.stack(y)), axis=-1)
 
         pairs = jax.lax.map(row, jnp.arange(n), batch_size=min(self.chunk, n))
         return self_part + pairs
 
 
 def _direct_chunk(n: int, level: str) -> int:
-    k = level_size(level)
-    return max(1, min(n, DIRECT_SUM_CHUNK_BYTES // max(1, 8 * 6 * n * k * k)))
+    return max(1, min(n, DIRECT_SUM_CHUNK_PAIRS // max(1, n)))
 
 
 def farfield_operator(
