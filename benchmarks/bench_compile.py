@@ -17,7 +17,9 @@ direct elimination, the defaults):
   (the README's gradient), first call.
 * ``e1_quick``: ``jaxsd run E1 --quick --no-cache`` as a whole (its wall time).
 * ``percall``: not a first call: ``jaxsd.velocities(scene)`` on 2d-11 after the first,
-  process (CPU) time per call, best of 5 x 200 calls (the figure users of a loop pay).
+  process (CPU) time per call, best of 5 x 200 calls (all threads: XLA's worker thread
+  included). ``percall_wall``: the same calls' wall time, best of 5 x 1000 (the figure
+  users of a loop wait for).
 
 The load average is printed with each row, since these machines are shared.
 """
@@ -49,15 +51,17 @@ elif case == "simulate":
     scene = jaxsd.scenes.two_d_11(4.5, 0.0, 0.3)
     traj = jaxsd.simulate(scene, t1=60.0, stop=jaxsd.CrossPlane(x=12.0))
     jax.block_until_ready(traj.position)
-elif case == "percall":
+elif case in ("percall", "percall_wall"):
     scene = jaxsd.scenes.two_d_11(4.5, 0.0, 0.3)
     jax.block_until_ready(jaxsd.velocities(scene).velocity)
+    clock = time.process_time if case == "percall" else time.perf_counter
+    calls = 200 if case == "percall" else 1000
     best = float("inf")
     for _ in range(5):
-        begin = time.process_time()
-        for _ in range(200):
+        begin = clock()
+        for _ in range(calls):
             jax.block_until_ready(jaxsd.velocities(scene).velocity)
-        best = min(best, (time.process_time() - begin) / 200)
+        best = min(best, (clock() - begin) / calls)
     print(best)
     sys.exit(0)
 elif case == "grad":
@@ -121,7 +125,7 @@ def main(argv=None) -> int:
                     load = os.getloadavg()[0]
                     name = label or "working tree"
                     shown = ("failed" if seconds is None else f"{seconds * 1e3:.3f} ms"
-                             if case == "percall" else f"{seconds:.2f} s")  # fmt: skip
+                             if case.startswith("percall") else f"{seconds:.2f} s")  # fmt: skip
                     print(f"{case:12s} {name:14s} {shown:>9s}   load {load:.2f}", flush=True)
                     rows.append(dict(case=case, rev=name, seconds=seconds, load=load))
     finally:

@@ -106,6 +106,29 @@ def relative(a, b):
     return float(np.abs(a[:, :3] - b[:, :3]).max() / np.abs(b[:, :3]).max())
 
 
+def table(out) -> str:
+    """The Markdown table of a run (``out``: the JSON written by :func:`main`)."""
+
+    def fmt(s):
+        return "-" if s is None else (f"{s * 1e3:.1f} ms" if s < 1 else f"{s:.2f} s")
+
+    lines = [
+        "| N | jaxsd, default (GMRES 1e-8) | jaxsd at JFSD's tolerance (1e-5) | direct "
+        "elimination | JFSD step | JFSD solve only | JFSD step / jaxsd default | JFSD step "
+        "/ jaxsd 1e-5 | JFSD solve / jaxsd 1e-5 |",
+        "|---|---|---|---|---|---|---|---|---|",
+    ]
+    for r in out["rows"]:
+        lines.append(
+            f"| {r['N']} | {fmt(r['jaxsd_eval_s'])} | {fmt(r.get('matched_eval_s'))} | "
+            f"{fmt(r.get('direct_eval_s'))} | {fmt(r['jfsd_step_s'])} | "
+            f"{fmt(r['jfsd_solve_s'])} | {r['ratio_step']:.2f} | "
+            f"{r['jfsd_step_s'] / r['matched_eval_s']:.2f} | "
+            f"{r['jfsd_solve_s'] / r['matched_eval_s']:.2f} |"
+        )
+    return "\n".join(lines)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="*", default=[64, 256, 1024])
@@ -116,7 +139,11 @@ def main(argv=None) -> int:
     parser.add_argument("--jfsd-files", type=Path, default=DEFAULT_FILES)
     parser.add_argument("--worker-timeout", type=float, default=1800.0)
     parser.add_argument("--out", type=Path, default=OUT)
+    parser.add_argument("--table", action="store_true", help="print --out's table only")
     args = parser.parse_args(argv)
+    if args.table:
+        print(table(json.loads(args.out.read_text())))
+        return 0
     problem = check_jfsd(args.jfsd_python, args.jfsd_files)
     if problem:
         print(f"bench_suspension: {problem}.\n\n{SETUP}", file=sys.stderr)
@@ -181,20 +208,7 @@ def main(argv=None) -> int:
         out["rows"].append(row)
     args.out.write_text(json.dumps(out, indent=1))
 
-    def fmt(s):
-        return "-" if s is None else (f"{s * 1e3:.1f} ms" if s < 1 else f"{s:.2f} s")
-
-    print(
-        "\n| N | jaxsd eval (default) | jaxsd first call | direct elimination eval | "
-        "JFSD step | JFSD solve only | JFSD step / jaxsd eval | JFSD solve / jaxsd eval |"
-    )
-    print("|---|---|---|---|---|---|---|---|")
-    for r in out["rows"]:
-        print(
-            f"| {r['N']} | {fmt(r['jaxsd_eval_s'])} | {fmt(r['jaxsd_first_s'])} | "
-            f"{fmt(r.get('direct_eval_s'))} | {fmt(r['jfsd_step_s'])} | "
-            f"{fmt(r['jfsd_solve_s'])} | {r['ratio_step']:.2f} | {r['ratio_solve']:.2f} |"
-        )
+    print(table(out))
     print(f"\nwritten {args.out}")
     return 0
 

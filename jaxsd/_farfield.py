@@ -22,6 +22,7 @@ Gaussian spreading and interpolation; the neighbour list itself is piecewise con
 from __future__ import annotations
 
 import functools
+import math
 
 import equinox as eqx
 import jax
@@ -31,7 +32,6 @@ import numpy as np
 from ._ewald import _check_spheres
 from ._mobility import (
     FUNCTION_NAMES,
-    STRESSLET_BASIS,
     level_size,
     mobility_functions,
     pair_frame_basis,
@@ -88,27 +88,31 @@ def _frame_product(d, functions, x, level: str):
 
     Written component by component, every quantity a (...) array of pairs: the pairs
     are then the arrays' minor axis, which XLA:CPU vectorises, where (..., 3, 3) forms
-    reduce over axes of length 3 (measured 3-4x slower for the same arithmetic)."""
+    reduce over axes of length 3 (measured 3-4x slower for the same arithmetic). The
+    frame map is the reflection H = I - c v v^T of :func:`jaxsd._mobility.pair_rotation`
+    (c = 2 / |v|^2, P = sigma H, pseudo-vectors by -H), applied as x - c v (v . x), and
+    a stresslet as H S H = S - c (v w^T + w v^T) + c^2 (v . w) v v^T with w = S v: the
+    same map into the pair frame and out of it (H and P are symmetric, sigma^2 = 1)."""
     k = level_size(level)
-    p, pseudo = _frame_components(d)
-    local = _transform(p, x[:3], transpose=True)
+    sigma, v, c = _frame_components(d)
+    local = [sigma * e for e in _reflect(v, c, x[:3])]
     if k > 3:
-        local += _transform(pseudo, x[3:6], transpose=True)
+        local += [-e for e in _reflect(v, c, x[3:6])]
     if k > 6:
-        local += _stresslet_rotation(p, x[6:], transpose=True)
+        local += _reflect_stresslet(v, c, x[6:])
     names = FUNCTION_NAMES[level]
     f = [functions[0][n] for n in names] + [functions[1][n] for n in names]
     rows = [None] * k
     for a, b, terms in _frame_entries(level):
-        value = _combination([(f[n], c) for n, c in terms]) * local[b]
+        value = _combination([(f[n], c_) for n, c_ in terms]) * local[b]
         rows[a] = value if rows[a] is None else rows[a] + value
     zero = jnp.zeros_like(local[0])
     y = [zero if row is None else row for row in rows]
-    out = _transform(p, y[:3])
+    out = [sigma * e for e in _reflect(v, c, y[:3])]
     if k > 3:
-        out += _transform(pseudo, y[3:6])
+        out += [-e for e in _reflect(v, c, y[3:6])]
     if k > 6:
-        out += _stresslet_rotation(p, y[6:])
+        out += _reflect_stresslet(v, c, y[6:])
     return out
 
 
@@ -122,37 +126,39 @@ def _combination(terms):
 
 
 def _frame_components(d):
-    """P and -H of :func:`jaxsd._mobility.frame_reflection` as 3 x 3 nested lists of
-    arrays: H = I - 2 v v^T / |v|^2, v = e_z - sigma d, P = sigma H."""
+    """sigma, v and c = 2 / |v|^2 of the reflection H = I - c v v^T with v = e_z - sigma
+    d (sigma = +1 if d_z < 0 else -1, so |v|^2 >= 2) of :func:`jaxsd._mobility.frame_reflection`."""
     sigma = jnp.where(d[2] < 0.0, 1.0, -1.0).astype(d[2].dtype)
     v = [-sigma * d[0], -sigma * d[1], 1.0 - sigma * d[2]]
-    two_over = 2.0 / (v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
-    h = [[(1.0 if i == j else 0.0) - two_over * v[i] * v[j] for j in range(3)] for i in range(3)]
-    return [[sigma * h[i][j] for j in range(3)] for i in range(3)], [
-        [-h[i][j] for j in range(3)] for i in range(3)
-    ]
+    return sigma, v, 2.0 / (v[0] * v[0] + v[1] * v[1] + v[2] * v[2])
 
 
-def _transform(m, v, transpose=False):
-    """m v (or m^T v) for a 3 x 3 nested list m and a list v of three arrays."""
-    if transpose:
-        return [m[0][a] * v[0] + m[1][a] * v[1] + m[2][a] * v[2] for a in range(3)]
-    return [m[a][0] * v[0] + m[a][1] * v[1] + m[a][2] * v[2] for a in range(3)]
+def _reflect(v, c, x):
+    """H x = x - c v (v . x) for lists of three arrays."""
+    t = c * (v[0] * x[0] + v[1] * x[1] + v[2] * x[2])
+    return [x[0] - t * v[0], x[1] - t * v[1], x[2] - t * v[2]]
 
 
-def _stresslet_rotation(p, s, transpose=False):
-    """The stresslet 5-vector s rotated: P^T S P (into the pair frame, ``transpose``) or
-    P S P^T (out of it), with S = sum_m s_m B^m and the result read as B^m : S'."""
-    basis = STRESSLET_BASIS
-    matrix = [[_combination([(s[m], basis[m, i, j]) for m in range(5) if basis[m, i, j] != 0])
-               for j in range(3)] for i in range(3)]  # fmt: skip
-    q = [[p[j][i] for j in range(3)] for i in range(3)] if transpose else p  # Q S Q^T
-    left = [[q[a][0] * matrix[0][j] + q[a][1] * matrix[1][j] + q[a][2] * matrix[2][j]
-             for j in range(3)] for a in range(3)]  # fmt: skip
-    rotated = [[left[a][0] * q[b][0] + left[a][1] * q[b][1] + left[a][2] * q[b][2]
-                for b in range(3)] for a in range(3)]  # fmt: skip
-    return [_combination([(rotated[i][j], basis[m, i, j]) for i in range(3) for j in range(3)
-                          if basis[m, i, j] != 0]) for m in range(5)]  # fmt: skip
+_R2, _R6 = 1.0 / math.sqrt(2.0), 1.0 / math.sqrt(6.0)
+
+
+def _reflect_stresslet(v, c, s):
+    """H S H for the stresslet 5-vector s (S = sum_m s_m B^m, STRESSLET_BASIS), read back
+    as B^m : (H S H)."""
+    xx, yy, zz = _R2 * s[0] + _R6 * s[1], _R6 * s[1] - _R2 * s[0], -2.0 * _R6 * s[1]
+    xy, xz, yz = _R2 * s[2], _R2 * s[3], _R2 * s[4]
+    w = [xx * v[0] + xy * v[1] + xz * v[2],
+         xy * v[0] + yy * v[1] + yz * v[2],
+         xz * v[0] + yz * v[1] + zz * v[2]]  # fmt: skip
+    g = c * c * (v[0] * w[0] + v[1] * w[1] + v[2] * w[2])
+
+    def entry(plain, a, b):
+        return plain - c * (v[a] * w[b] + w[a] * v[b]) + g * v[a] * v[b]
+
+    mxx, myy, mzz = entry(xx, 0, 0), entry(yy, 1, 1), entry(zz, 2, 2)
+    mxy, mxz, myz = entry(xy, 0, 1), entry(xz, 0, 2), entry(yz, 1, 2)
+    return [_R2 * (mxx - myy), _R6 * (mxx + myy - 2.0 * mzz),
+            2.0 * _R2 * mxy, 2.0 * _R2 * mxz, 2.0 * _R2 * myz]  # fmt: skip
 
 
 class DirectSumOperator(FarFieldOperator):
