@@ -19,6 +19,7 @@ The ratio is JFSD's step over jaxsd's evaluation, as in ``bench_jfsd.py``: a JFS
 is one solve (Euler-Maruyama at T = 0), a jaxsd trajectory step (Tsit5) six evaluations.
 
     python benchmarks/bench_suspension.py [--sizes 64 256 1024] [--rounds 2]
+    python benchmarks/bench_suspension.py --table   # the table and figure of the last run
 """
 
 from __future__ import annotations
@@ -39,6 +40,7 @@ sys.path.insert(0, str(HERE))
 from bench_jfsd import DEFAULT_FILES, DEFAULT_PYTHON, SETUP, SHARED, check_jfsd, run_worker  # noqa: E402
 
 OUT = HERE / "suspension.json"
+FIGURE = HERE / "figures" / "suspension.png"
 #: JFSD's GMRES tolerance (jfsd 0.2.2, ``solver.solve_linear_system_open``: tol=1e-5,
 #: restart 25): jaxsd is also timed at it, beside its own default (1e-8).
 JFSD_TOLERANCE = 1e-5
@@ -129,6 +131,34 @@ def table(out) -> str:
     return "\n".join(lines)
 
 
+def plot(out, path: Path) -> None:
+    """Log-log figure of the evaluation times against N (``out``: the JSON of a run)."""
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    rows = out["rows"]
+    n = [r["N"] for r in rows]
+    fig, ax = plt.subplots(figsize=(5.5, 4.0))
+    series = [("jaxsd_eval_s", "jaxsd default (GMRES 1e-8)", "o-"),
+              ("matched_eval_s", "jaxsd, GMRES 1e-5", "o--"),
+              ("direct_eval_s", "jaxsd DirectElimination", "s:"),
+              ("jfsd_step_s", "JFSD step", "^-"),
+              ("jfsd_solve_s", "JFSD solve only", "^--")]  # fmt: skip
+    for key, label, style in series:
+        points = [(m, r[key]) for m, r in zip(n, rows, strict=True) if key in r]
+        if points:
+            ax.loglog(*zip(*points, strict=True), style, label=label)
+    ax.set_xlabel("N (all spheres mobile, unbounded, FTS + lubrication)")
+    ax.set_ylabel("time per evaluation / step (s)")
+    ax.grid(True, which="both", alpha=0.3)
+    ax.legend(fontsize=8)
+    fig.tight_layout()
+    path.parent.mkdir(parents=True, exist_ok=True)
+    fig.savefig(path, dpi=120)
+
+
 def main(argv=None) -> int:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--sizes", type=int, nargs="*", default=[64, 256, 1024])
@@ -139,10 +169,12 @@ def main(argv=None) -> int:
     parser.add_argument("--jfsd-files", type=Path, default=DEFAULT_FILES)
     parser.add_argument("--worker-timeout", type=float, default=1800.0)
     parser.add_argument("--out", type=Path, default=OUT)
-    parser.add_argument("--table", action="store_true", help="print --out's table only")
+    parser.add_argument("--table", action="store_true", help="only the table and figure of --out")
     args = parser.parse_args(argv)
     if args.table:
-        print(table(json.loads(args.out.read_text())))
+        out = json.loads(args.out.read_text())
+        print(table(out))
+        plot(out, FIGURE)
         return 0
     problem = check_jfsd(args.jfsd_python, args.jfsd_files)
     if problem:
@@ -209,6 +241,7 @@ def main(argv=None) -> int:
     args.out.write_text(json.dumps(out, indent=1))
 
     print(table(out))
+    plot(out, FIGURE)
     print(f"\nwritten {args.out}")
     return 0
 
