@@ -162,6 +162,15 @@ def _direct(scene, model):
     return solve(de, de.prepare(scene, model), scene, scene.mobile, 0.0, model)
 
 
+@eqx.filter_jit
+def _dense_system(solver, cache, scene, model):
+    # Jitted: built eagerly, the system's Ewald sums and as_matrix's vmaps ran op by op
+    # (~20 s a call on the periodic packing).
+    system = solver.system(cache, scene, scene.mobile, 0.0, model)
+    b = jnp.concatenate([part.reshape(-1) for part in system.rhs])
+    return system.operator.as_matrix(), system.preconditioner.as_matrix(), b, system
+
+
 def _assert_agrees(solver, scene, model, it, ref):
     """The GMRES answer ``it`` against the direct elimination ``ref``, in two steps that
     need no measured factor. (1) The exact solution x* of the scaled saddle-point system
@@ -174,10 +183,9 @@ def _assert_agrees(solver, scene, model, it, ref):
     spheres nearly touch (the test below)."""
     assert bool(it.converged)
     assert float(it.residual) <= solver.tolerance
-    system = solver.system(solver.prepare(scene, model), scene, scene.mobile, 0.0, model)
-    k_hat = np.asarray(system.operator.as_matrix())
-    a = np.asarray(system.preconditioner.as_matrix()) @ k_hat
-    b = np.concatenate([np.asarray(part).reshape(-1) for part in system.rhs])
+    k_hat, pre, b, system = _dense_system(solver, solver.prepare(scene, model), scene, model)
+    k_hat, b = np.asarray(k_hat), np.asarray(b)
+    a = np.asarray(pre) @ k_hat
     exact = np.linalg.solve(k_hat, b)
     size = float(system.size)
     x = np.concatenate([np.asarray(part).reshape(-1) for part in it.state]) / size
@@ -453,26 +461,37 @@ def test_a_dense_solve_too_large_for_the_memory_is_refused_before_it_starts(monk
     assert big == 8 * int(14.0 * (11 * 10**4) ** 2)
 
 
-def test_many_mobile_spheres_in_unbounded_fluid_default_to_the_matrix_free_solve():
-    # constraint=None: the direct elimination below MATRIX_FREE_FROM mobile spheres and in
-    # periodic cells; from there in unbounded fluid the matrix-free GMRES solve (faster
-    # there, benchmarks/README.md), which gives the direct elimination's velocities to its
-    # tolerance (1e-8) times the conditioning of the preconditioned system (measured up to
-    # ~30 near contact: 100 x the tolerance is the bound checked; gaps here >= 0.4).
-    from jaxsd._iterative import MATRIX_FREE_FROM, default_constraint
-
+def _suspension_of_48():
     rng = np.random.default_rng(5)
     grid = np.stack(np.meshgrid(range(4), range(4), range(3), indexing="ij"), -1)
     x = 3.0 * grid.reshape(-1, 3) + rng.uniform(-0.3, 0.3, (48, 3))
+    push = np.tile([1.0, 0.0, 0.0], (48, 1))  # (a uniform flow alone moves them rigidly)
+    return x, jaxsd.Scene(mobile=x, flow=(0.0, 0.0, 0.0), external_force=push)
+
+
+def test_many_mobile_spheres_in_unbounded_fluid_default_to_the_matrix_free_solve():
+    # constraint=None: the direct elimination below MATRIX_FREE_FROM mobile spheres and in
+    # periodic cells; from there in unbounded fluid the matrix-free GMRES solve (faster
+    # there, benchmarks/README.md).
+    from jaxsd._iterative import MATRIX_FREE_FROM, default_constraint
+
+    x, scene = _suspension_of_48()
     assert len(x) == MATRIX_FREE_FROM
     model = jaxsd.StokesianDynamics(level="F")
-    push = np.tile([1.0, 0.0, 0.0], (48, 1))  # (a uniform flow alone moves them rigidly)
-    scene = jaxsd.Scene(mobile=x, flow=(0.0, 0.0, 0.0), external_force=push)
     assert isinstance(default_constraint(scene, model), IterativeSolve)
     assert isinstance(default_constraint(jaxsd.Scene(mobile=x[:-1]), model), DirectElimination)
     periodic = jaxsd.Scene(mobile=x, box=(13.0, 13.0, 10.0))
     assert isinstance(default_constraint(periodic, model), DirectElimination)
     assert isinstance(default_constraint(scene, jaxsd.StokesDrag()), DirectElimination)
+
+
+@pytest.mark.tier2  # both methods compiled for 48 spheres, about 9 s
+def test_the_many_mobile_default_gives_the_direct_velocities():
+    # The default's velocities are the direct elimination's to the GMRES tolerance (1e-8)
+    # times the conditioning of the preconditioned system (measured up to ~30 near
+    # contact: 100 x the tolerance is the bound checked; gaps here >= 0.4).
+    _, scene = _suspension_of_48()
+    model = jaxsd.StokesianDynamics(level="F")
     auto = jaxsd.velocities(scene, model=model)
     direct = jaxsd.velocities(scene, model=model, constraint=DirectElimination())
     assert int(auto.iterations) >= 1 and bool(auto.converged)
