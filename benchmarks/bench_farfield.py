@@ -100,7 +100,8 @@ def load_baseline(folder):
         sys.modules[spec.name] = module
         spec.loader.exec_module(module)
         modules[name] = module
-    modules["_spectral_ewald"].rotated_product = modules["_operator"].rotated_product
+    if hasattr(modules["_operator"], "rotated_product"):  # versions before 2026-12-18
+        modules["_spectral_ewald"].rotated_product = modules["_operator"].rotated_product
     return modules["_spectral_ewald"]
 
 

@@ -12,7 +12,7 @@ import numpy as np
 
 from ._mobility import level_size
 
-__all__ = ["FarFieldOperator", "rotated_product"]
+__all__ = ["FarFieldOperator"]
 
 
 class FarFieldOperator(eqx.Module):
@@ -62,15 +62,6 @@ class FarFieldOperator(eqx.Module):
 @eqx.filter_jit
 def _apply_jit(operator, x):
     return operator._apply(x)
-
-
-def rotated_product(q, local, x):
-    """Q X Q^T x for rotations q (..., k, k), pair-frame blocks X and vectors x (..., k)."""
-    # Elementwise products and sums: XLA:CPU runs these batched k x k products far
-    # faster than as dot_generals with batch dimensions.
-    t = jnp.sum(q * x[..., :, None], axis=-2)
-    t = jnp.sum(local * t[..., None, :], axis=-1)
-    return jnp.sum(q * t[..., None, :], axis=-1)
 
 
 def _is_concrete(*values) -> bool:
