@@ -119,6 +119,23 @@ def check_jfsd(python: Path, files: Path) -> str | None:
     return None
 
 
+def run_metadata(**extra) -> dict:
+    """What every side-by-side run records about itself (date, machine, jax, command),
+    with ``extra`` fields and an empty ``rows`` list; jax imported with x64 on."""
+    import jax
+
+    jax.config.update("jax_enable_x64", True)
+    return dict(
+        date_utc=time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
+        machine=platform.platform(),
+        cpus=os.cpu_count(),
+        jaxsd_jax=jax.__version__,
+        command=" ".join([Path(sys.executable).name, *sys.argv]),
+        **extra,
+        rows=[],
+    )
+
+
 def run_worker(python, files, position_file, n, table, timeout, timing_only=False):
     with tempfile.TemporaryDirectory() as tmp:
         out = Path(tmp) / "jfsd.json"
@@ -361,24 +378,16 @@ def main(argv=None) -> int:
         print(f"bench_jfsd: {problem}.\n\n{SETUP}", file=sys.stderr)
         return 2
 
+    out = run_metadata(
+        load_start=os.getloadavg(),
+        force=FORCE,
+        cpus_pinned=sorted(os.sched_getaffinity(0)) if args.cpus else None,
+    )
     import jax
-
-    jax.config.update("jax_enable_x64", True)
     import numpy as np
 
     import jaxsd
 
-    out = dict(
-        date_utc=time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
-        machine=platform.platform(),
-        cpus=os.cpu_count(),
-        jaxsd_jax=jax.__version__,
-        load_start=os.getloadavg(),
-        force=FORCE,
-        cpus_pinned=sorted(os.sched_getaffinity(0)) if args.cpus else None,
-        command=" ".join([Path(sys.executable).name, *sys.argv]),
-        rows=[],
-    )
     print(
         f"machine {out['machine']}, {out['cpus']} CPUs, jaxsd on jax {jax.__version__}, "
         f"load {out['load_start']}, {out['date_utc']} UTC",

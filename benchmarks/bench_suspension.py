@@ -28,7 +28,6 @@ import argparse
 import json
 import math
 import os
-import platform
 import sys
 import tempfile
 import time
@@ -37,7 +36,15 @@ from pathlib import Path
 HERE = Path(__file__).resolve().parent
 sys.path.insert(0, str(HERE))
 
-from bench_jfsd import DEFAULT_FILES, DEFAULT_PYTHON, SETUP, SHARED, check_jfsd, run_worker  # noqa: E402
+from bench_jfsd import (  # noqa: E402
+    DEFAULT_FILES,
+    DEFAULT_PYTHON,
+    SETUP,
+    SHARED,
+    check_jfsd,
+    run_metadata,
+    run_worker,
+)
 
 OUT = HERE / "suspension.json"
 FIGURE = HERE / "figures" / "suspension.png"
@@ -181,19 +188,11 @@ def main(argv=None) -> int:
         print(f"bench_suspension: {problem}.\n\n{SETUP}", file=sys.stderr)
         return 2
 
+    out = run_metadata()
     import jax
 
-    jax.config.update("jax_enable_x64", True)
     import jaxsd
 
-    out = dict(
-        date_utc=time.strftime("%Y-%m-%d %H:%M", time.gmtime()),
-        machine=platform.platform(),
-        cpus=os.cpu_count(),
-        jaxsd_jax=jax.__version__,
-        command=" ".join([Path(sys.executable).name, *sys.argv]),
-        rows=[],
-    )
     print(f"{out['machine']}, {out['cpus']} CPUs, jax {jax.__version__}, {out['date_utc']} UTC",
           flush=True)  # fmt: skip
     with tempfile.TemporaryDirectory() as tmp:
