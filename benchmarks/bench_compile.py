@@ -14,7 +14,9 @@ direct elimination, the defaults):
 * ``velocities``: ``jaxsd.velocities(scene)``, first call.
 * ``simulate``: ``jaxsd.simulate(scene, t1=60, stop=CrossPlane(x=12))``, first call.
 * ``grad``: ``jax.grad`` of the end point's y with respect to d through ``simulate``
-  (the README's gradient), first call.
+  (the README's gradient), first call. ``grad_setup``: the same after
+  ``jaxsd.setup_compilation(cache=False)`` (its XLA flags, which reach the compilations
+  JAX makes under ``jax.grad``; no cache).
 * ``e1_quick``: ``jaxsd run E1 --quick --no-cache`` as a whole (its wall time).
 * ``percall``: not a first call: ``jaxsd.velocities(scene)`` on 2d-11 after the first,
   process (CPU) time per call, best of 5 x 200 calls (all threads: XLA's worker thread
@@ -64,7 +66,9 @@ elif case in ("percall", "percall_wall"):
         best = min(best, (clock() - begin) / calls)
     print(best)
     sys.exit(0)
-elif case == "grad":
+elif case in ("grad", "grad_setup"):
+    if case == "grad_setup":
+        jaxsd.setup_compilation(cache=False)
     def end_y(d):
         scene = jaxsd.scenes.two_d_11(4.5, 0.0, d)
         return jaxsd.simulate(scene, t1=60.0).position[-1, 0, 1]

@@ -11,6 +11,14 @@ lubrication compiles for seconds and then runs in a fraction of one. Two measure
   compile, 1.89 ms against 1.85 ms to run). It is passed per compilation
   (``jax.jit(..., compiler_options=)``), so nothing global changes; other backends ignore
   CPU options.
+* ``xla_backend_optimization_level=1`` (LLVM's -O1 instead of XLA's default -O3) for
+  scenes of at most :data:`SMALL_SCENE` spheres (:func:`options_for`): there the run is
+  microseconds and the compilation seconds. Measured on the 2d-11 bed (FTS + lub, fresh
+  processes, interleaved): the two compilations of a first ``velocities`` call 4.3-4.6 s
+  at -O3 against 1.9-2.9 s at -O1, the same call afterwards 0.40-0.43 ms against
+  0.26-0.38 ms, a whole ``simulate`` 46-64 ms against 35-48 ms (no slower; -O0 was 3.3x
+  slower to run). Larger scenes keep -O3: the all-mobile direct sum at N = 1024 ran
+  ~20 % slower at -O1 (4.6 against 3.9 s an evaluation; equal at N = 256).
 * The persistent compilation cache (:func:`setup_compilation`): a second process
   loads what the first compiled. The command line turns it on; Python users call it once.
 """
@@ -29,10 +37,44 @@ import jax
 
 from ._executables import EXECUTABLES
 
-__all__ = ["jit", "setup_compilation", "default_cache_dir", "COMPILER_OPTIONS"]
+__all__ = ["jit", "setup_compilation", "default_cache_dir", "COMPILER_OPTIONS", "options_for"]
 
-#: XLA options of every jaxsd compilation (module docstring).
-COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+#: XLA options of jaxsd's compilations for scenes larger than :data:`SMALL_SCENE` and
+#: those that take no scene (module docstring). The optimisation level is XLA's default,
+#: set here so that :func:`setup_compilation`'s process-wide -O1 does not reach them.
+COMPILER_OPTIONS = {"xla_cpu_use_fusion_emitters": False, "xla_backend_optimization_level": 3}
+
+#: Scenes of at most this many spheres (mobile and fixed) compile at LLVM -O1
+#: (module docstring): compile-bound, and measured no slower to run.
+SMALL_SCENE = 100
+
+#: The options of a small scene's compilations.
+SMALL_SCENE_OPTIONS = {**COMPILER_OPTIONS, "xla_backend_optimization_level": 1}
+
+
+#: The options where ``XLA_FLAGS`` names an optimisation level of the user's own (the
+#: test suite's -O0, say): that choice is kept.
+_USER_LEVEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+
+#: True once :func:`setup_compilation` has put its own level into ``XLA_FLAGS``.
+_LEVEL_FLAG_IS_OURS = False
+
+
+def options_for(args) -> dict:
+    """The XLA options of a compilation whose first argument is ``args[0]``:
+    :data:`SMALL_SCENE_OPTIONS` when it is a scene (it has ``n_mobile`` and ``n_fixed``)
+    of at most :data:`SMALL_SCENE` spheres, else :data:`COMPILER_OPTIONS`; no level at all
+    where ``XLA_FLAGS`` sets one that :func:`setup_compilation` did not."""
+    if not _LEVEL_FLAG_IS_OURS and "xla_backend_optimization_level" in os.environ.get(
+        "XLA_FLAGS", ""
+    ):
+        return _USER_LEVEL_OPTIONS
+    scene = args[0] if args else None
+    try:
+        spheres = int(scene.n_mobile) + int(scene.n_fixed)
+    except (AttributeError, TypeError):
+        return COMPILER_OPTIONS
+    return SMALL_SCENE_OPTIONS if spheres <= SMALL_SCENE else COMPILER_OPTIONS
 
 
 def _at_top_level() -> bool:
@@ -112,7 +154,10 @@ def jit(fun=None, *, what: str | None = None, persist: bool = False, **kwargs):
     seconds: the trajectory solves)."""
     if fun is None:
         return functools.partial(jit, what=what, persist=persist, **kwargs)
-    top = eqx.filter_jit(fun, compiler_options=COMPILER_OPTIONS, **kwargs)
+    tops = {
+        id(options): eqx.filter_jit(fun, compiler_options=options, **kwargs)
+        for options in (COMPILER_OPTIONS, SMALL_SCENE_OPTIONS, _USER_LEVEL_OPTIONS)
+    }
     nested = eqx.filter_jit(fun, **kwargs)
     seen = set()
 
@@ -120,8 +165,10 @@ def jit(fun=None, *, what: str | None = None, persist: bool = False, **kwargs):
     def call(*args, **kw):
         if not _at_top_level():
             return nested(*args, **kw)
+        options = options_for(args)
+        top = tops[id(options)]
         if persist and not kw and EXECUTABLES.directory is not None:
-            out = EXECUTABLES.call(fun, args, COMPILER_OPTIONS, _Notice(what or "jaxsd"))
+            out = EXECUTABLES.call(fun, args, options, _Notice(what or "jaxsd"))
             if out is not None:
                 return out
         if what is None:
@@ -135,7 +182,9 @@ def jit(fun=None, *, what: str | None = None, persist: bool = False, **kwargs):
             seen.add(key)
         return out
 
-    call.lower = lambda *args, **kw: (top if _at_top_level() else nested).lower(*args, **kw)
+    call.lower = lambda *args, **kw: (
+        tops[id(options_for(args))] if _at_top_level() else nested
+    ).lower(*args, **kw)
     return call
 
 
@@ -169,15 +218,25 @@ def setup_compilation(cache_dir=None, *, cache: bool = True) -> Path | None:
         The cache folder in use, or None.
 
     This changes process-wide settings: ``XLA_FLAGS`` gains
-    ``--xla_cpu_use_fusion_emitters=false`` (read by XLA when it first compiles, so it
-    has no effect once JAX has compiled something; jaxsd's own top-level calls get the
-    option anyway), and JAX's ``jax_compilation_cache_dir`` is set, keeping every
-    compilation, however short (JAX's default keeps only those over 1 s; jaxsd's first
-    calls are many compilations of a second or two each). ``import jaxsd`` never does this.
+    ``--xla_cpu_use_fusion_emitters=false --xla_backend_optimization_level=1`` (read by
+    XLA when it first compiles, so they have no effect once JAX has compiled something;
+    jaxsd's own top-level calls get their options anyway, -O3 for large scenes: the flags
+    reach the compilations JAX makes under ``jax.grad`` or your own ``jax.jit``, where a
+    cold ``jax.grad`` through a 2d-11 ``simulate`` took 52 s with neither flag, 41 s with
+    the first, 36 s with both, and ran no slower), and JAX's ``jax_compilation_cache_dir``
+    is set, keeping every compilation, however short (JAX's default keeps only those over
+    1 s; jaxsd's first calls are many compilations of a second or two each). An
+    optimisation level already in ``XLA_FLAGS`` is kept, and jaxsd's top-level calls then
+    pass none of their own. ``import jaxsd`` never does this.
     """
     flags = os.environ.get("XLA_FLAGS", "")
     if "xla_cpu_use_fusion_emitters" not in flags:
-        os.environ["XLA_FLAGS"] = f"{flags} --xla_cpu_use_fusion_emitters=false".strip()
+        flags = f"{flags} --xla_cpu_use_fusion_emitters=false".strip()
+    if "xla_backend_optimization_level" not in flags:
+        global _LEVEL_FLAG_IS_OURS
+        flags = f"{flags} --xla_backend_optimization_level=1"
+        _LEVEL_FLAG_IS_OURS = True
+    os.environ["XLA_FLAGS"] = flags
     if not cache:
         EXECUTABLES.disable()
         return None

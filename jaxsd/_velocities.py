@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from ._compile import COMPILER_OPTIONS, _at_top_level, _Notice, jit
+from ._compile import _at_top_level, _Notice, jit, options_for
 from ._constraint import AbstractConstraint, check_memory, sizes
 from ._contact import AbstractContact
 from ._custom_types import (
@@ -274,7 +274,7 @@ class _Kernel:
     the bed's checks had cost ~0.6 ms per call on 2d-11, twice the kernel
     (benchmarks/README.md, "Compile time")."""
 
-    def __init__(self, model, constraint):
+    def __init__(self, model, constraint, options):
         def run(scene, cache, t, guess):
             # Traced only when jax.jit misses its cache (a first call for these shapes): the
             # compile notice starts here, so a call that hits costs nothing for it (a
@@ -286,7 +286,7 @@ class _Kernel:
             out = from_solution(scene, scene.mobile, t, solution, model, constraint)
             return out, _non_finite(out)
 
-        self.compiled = jax.jit(run, compiler_options=COMPILER_OPTIONS)
+        self.compiled = jax.jit(run, compiler_options=options)
         self.compilations = 0  # traces of ``run``: one per new signature
         self.notice = None
 
@@ -306,11 +306,11 @@ _KERNELS: collections.OrderedDict = collections.OrderedDict()
 _KERNELS_SIZE = 16
 
 
-def _kernel(model, constraint) -> _Kernel:
-    key = (model, constraint)
+def _kernel(model, constraint, options) -> _Kernel:
+    key = (model, constraint, tuple(sorted(options.items())))
     kernel = _KERNELS.get(key)
     if kernel is None:
-        kernel = _KERNELS[key] = _Kernel(model, constraint)
+        kernel = _KERNELS[key] = _Kernel(model, constraint, options)
         while len(_KERNELS) > _KERNELS_SIZE:
             _KERNELS.popitem(last=False)
     else:
@@ -323,7 +323,7 @@ class _Prepared:
 
     def __init__(self, scene, model, constraint):
         self.cache = _prepare(scene, model, constraint)
-        self.kernel = _kernel(model, constraint)
+        self.kernel = _kernel(model, constraint, options_for((scene,)))
 
     def solve(self, scene, t, guess):
         return self.kernel(scene, self.cache, t, guess)

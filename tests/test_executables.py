@@ -3,6 +3,7 @@ what the normal path returns, bit for bit, from memory, from disk and in a fresh
 what it cannot key exactly it leaves to the normal path."""
 
 import contextlib
+import os
 import subprocess
 import sys
 
@@ -163,3 +164,33 @@ def test_a_command_leaves_the_cache_as_it_found_it(tmp_path):
         assert EXECUTABLES.directory == tmp_path / "mine"
     finally:
         EXECUTABLES.disable()
+
+
+def test_compiler_options_follow_the_scene_size_and_keep_a_users_level(monkeypatch):
+    """LLVM -O1 for scenes of at most SMALL_SCENE spheres, XLA's -O3 above and for calls
+    without a scene; an optimisation level the user put into XLA_FLAGS (the suite's -O0)
+    is left to apply, and jaxsd passes none."""
+    from jaxsd import _compile
+
+    level = "xla_backend_optimization_level"
+    small = jaxsd.scenes.two_d_11(4.5, 0.0, 0.3)
+    side = int(np.ceil((_compile.SMALL_SCENE + 1) ** (1 / 3)))
+    grid = np.stack(np.meshgrid(*[np.arange(side) * 3.0] * 3), -1).reshape(-1, 3)
+    large = jaxsd.Scene(mobile=[[-5.0, 0.0, 0.0]], fixed=grid)
+    assert large.n_fixed + large.n_mobile > _compile.SMALL_SCENE >= small.n_fixed + 1
+    monkeypatch.setenv("XLA_FLAGS", "--xla_cpu_multi_thread_eigen=false")
+    monkeypatch.setattr(_compile, "_LEVEL_FLAG_IS_OURS", False)
+    assert _compile.options_for((small, 1.0))[level] == 1
+    assert _compile.options_for((large,))[level] == 3
+    assert _compile.options_for((jnp.zeros(3),))[level] == 3
+    for options in (_compile.options_for((small,)), _compile.options_for((large,))):
+        assert options["xla_cpu_use_fusion_emitters"] is False
+    monkeypatch.setenv("XLA_FLAGS", f"--{level}=0")
+    assert level not in _compile.options_for((small,))
+    assert level not in _compile.options_for((large,))
+    # setup_compilation's own -O1 in XLA_FLAGS does not reach large scenes' top-level calls.
+    monkeypatch.setenv("XLA_FLAGS", "")
+    jaxsd.setup_compilation(cache=False)
+    assert f"--{level}=1" in os.environ["XLA_FLAGS"]
+    assert _compile.options_for((large,))[level] == 3
+    assert _compile.options_for((small,))[level] == 1
