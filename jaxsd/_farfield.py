@@ -47,6 +47,16 @@ __all__ = ["FarFieldOperator", "DirectSumOperator", "farfield_operator", "pair_p
 #: FTS: 136 ms a product with 5 rows a chunk, 97-107 ms with 10-80 (2-core CPU).
 DIRECT_SUM_CHUNK_PAIRS = 16384
 
+#: From this many spheres the direct sum computes each pair once for both directions
+#: (M_ji = M_ij^T), in square tiles of TILE x TILE pairs. Measured (one process, 2-core
+#: CPU, best of 5): a product at N = 512 FTS 27.5 -> 22.6 ms, N = 1024 FTS 124-127 ->
+#: 113-115 ms, N = 1024 FT 110 -> 65 ms; at N = 256 FTS the rows were faster (5.2
+#: against 10.5 ms with tiles of 128). Tiles of 64, 128 and 256 pairs a side were slower
+#: at N = 1024 (108, 130, 142 ms): the pair kernel is bound by the memory traffic of its
+#: intermediates, which a tile of 32 x 32 keeps in cache.
+TILED_FROM = 512
+TILE = 32
+
 
 # --------------------------------------------------------------------------------------
 # Unbounded: the chunked direct sum
@@ -82,7 +92,7 @@ def _frame_entries(level: str):
     return entries
 
 
-def _frame_product(d, functions, x, level: str):
+def _frame_product(d, functions, x, level: str, transpose: bool = False):
     """Q X Q^T x for the pair frame of d and the block X of the scalar ``functions``
     (row, reverse mappings): d a list of 3 arrays (the components), x of k, the result k.
 
@@ -92,7 +102,10 @@ def _frame_product(d, functions, x, level: str):
     frame map is the reflection H = I - c v v^T of :func:`jaxsd._mobility.pair_rotation`
     (c = 2 / |v|^2, P = sigma H, pseudo-vectors by -H), applied as x - c v (v . x), and
     a stresslet as H S H = S - c (v w^T + w v^T) + c^2 (v . w) v v^T with w = S v: the
-    same map into the pair frame and out of it (H and P are symmetric, sigma^2 = 1)."""
+    same map into the pair frame and out of it (H and P are symmetric, sigma^2 = 1).
+
+    ``transpose``: Q X^T Q^T x, the block M_ij^T = M_ji (the grand mobility is symmetric)
+    applied to x: the other direction of the same pair from the same functions."""
     k = level_size(level)
     sigma, v, c = _frame_components(d)
     local = [sigma * e for e in _reflect(v, c, x[:3])]
@@ -104,6 +117,8 @@ def _frame_product(d, functions, x, level: str):
     f = [functions[0][n] for n in names] + [functions[1][n] for n in names]
     rows = [None] * k
     for a, b, terms in _frame_entries(level):
+        if transpose:
+            a, b = b, a
         value = _combination([(f[n], c_) for n, c_ in terms]) * local[b]
         rows[a] = value if rows[a] is None else rows[a] + value
     zero = jnp.zeros_like(local[0])
@@ -167,7 +182,8 @@ class DirectSumOperator(FarFieldOperator):
     ``(M x)_i = M_ii x_i + sum_{j != i} M_ij x_j`` with the blocks of
     :func:`jaxsd._mobility.grand_mobility` (the generalised RPY tensor with the
     overlapping forms of Zuk et al. 2014): exact to rounding, O(N^2) work, O(N) memory
-    (``chunk`` rows at a time, ``lax.map``).
+    (``chunk`` rows at a time, ``lax.map``; from :data:`TILED_FROM` spheres each pair
+    once for both directions, in tiles).
     """
 
     chunk: int = eqx.field(static=True)
@@ -179,6 +195,8 @@ class DirectSumOperator(FarFieldOperator):
         self_part = jnp.einsum("nab,nb->na", own, x)
         if n < 2:
             return self_part
+        if n >= TILED_FROM:
+            return self_part + self._tiled(x)
 
         columns = [position[:, c] for c in range(3)]
         parts = [x[:, c] for c in range(x.shape[1])]
@@ -198,6 +216,78 @@ class DirectSumOperator(FarFieldOperator):
 
         pairs = jax.lax.map(row, jnp.arange(n), batch_size=min(self.chunk, n))
         return self_part + pairs
+
+    def _tiled(self, x):
+        """sum_{j != i} M_ij x_j with each pair computed once for both directions: square
+        tiles of ``TILE`` x ``TILE`` pairs (row block I, column block J >= I; below the
+        diagonal of a diagonal tile masked out), each giving M_ij x_j to its rows and
+        M_ji x_i = M_ij^T x_i to its columns from one evaluation of the geometry and the
+        scalar functions."""
+        position, radius, level = self.position, self.radius, self.level
+        n, k = self.count, x.shape[1]
+        blocks = -(-n // TILE)
+        size = blocks * TILE
+        pad = size - n
+        radius = jnp.broadcast_to(radius, (n,))
+        # Padding spheres are masked out; spread along x so that no pair of them coincides.
+        far = position[-1] + 10.0 * (1.0 + jnp.max(radius))
+        filler = far + jnp.arange(1, pad + 1, dtype=position.dtype)[:, None] * jnp.array(
+            [3.0 * (1.0 + jnp.max(radius)), 0.0, 0.0], position.dtype
+        )
+        position = jnp.concatenate([position, filler])
+        radius = jnp.concatenate([radius, jnp.broadcast_to(radius[-1], (pad,))])
+        x = jnp.concatenate([x, jnp.zeros((pad, k), x.dtype)])
+        span = jnp.arange(TILE)
+
+        def tile(total, t):
+            i, j = _upper_pair(t, blocks)
+            i, j = i * TILE, j * TILE
+            p_i = jax.lax.dynamic_slice_in_dim(position, i, TILE)
+            p_j = jax.lax.dynamic_slice_in_dim(position, j, TILE)
+            a_i = jax.lax.dynamic_slice_in_dim(radius, i, TILE)[:, None]
+            a_j = jax.lax.dynamic_slice_in_dim(radius, j, TILE)[None, :]
+            x_i = jax.lax.dynamic_slice_in_dim(x, i, TILE)
+            x_j = jax.lax.dynamic_slice_in_dim(x, j, TILE)
+            rows, cols = (i + span)[:, None], (j + span)[None, :]
+            keep = (cols > rows) & (cols < n)
+            # Masked pairs: a stand-in direction and distance keep inf/nan out of them.
+            delta = [jnp.where(keep, p_j[None, :, c] - p_i[:, None, c], 1.0 if c == 0 else 0.0)
+                     for c in range(3)]  # fmt: skip
+            r = jnp.sqrt(delta[0] * delta[0] + delta[1] * delta[1] + delta[2] * delta[2])
+            r = jnp.where(keep, r, 2.0 * (a_i + a_j))
+            a_i, a_j = jnp.broadcast_to(a_i, r.shape), jnp.broadcast_to(a_j, r.shape)
+            functions = (mobility_functions(r, a_i, a_j, level),
+                         mobility_functions(r, a_j, a_i, level))  # fmt: skip
+            d = [c / r for c in delta]
+            to_rows = _frame_product(d, functions, [x_j[None, :, c] for c in range(k)], level)
+            to_cols = _frame_product(d, functions, [x_i[:, None, c] for c in range(k)], level,
+                                     transpose=True)  # fmt: skip
+            y_i = jnp.stack([jnp.sum(jnp.where(keep, e, 0.0), axis=1) for e in to_rows], -1)
+            y_j = jnp.stack([jnp.sum(jnp.where(keep, e, 0.0), axis=0) for e in to_cols], -1)
+            total = jax.lax.dynamic_update_slice_in_dim(
+                total, jax.lax.dynamic_slice_in_dim(total, i, TILE) + y_i, i, 0
+            )
+            total = jax.lax.dynamic_update_slice_in_dim(
+                total, jax.lax.dynamic_slice_in_dim(total, j, TILE) + y_j, j, 0
+            )
+            return total, None
+
+        tiles = jnp.arange(blocks * (blocks + 1) // 2)
+        total, _ = jax.lax.scan(tile, jnp.zeros((size, k), x.dtype), tiles)
+        return total[:n]
+
+
+def _upper_pair(t, blocks: int):
+    """(I, J), I <= J < blocks, of the t-th tile of the upper triangle in row-major order
+    (row I starts at I B - I (I - 1) / 2): the root of that quadratic, then one integer
+    correction either way for its rounding."""
+    start = lambda i: i * blocks - i * (i - 1) // 2  # noqa: E731
+    b = 2.0 * blocks + 1.0
+    i = jnp.floor((b - jnp.sqrt(b * b - 8.0 * t)) / 2.0).astype(t.dtype)
+    i = jnp.clip(i, 0, blocks - 1)
+    i = jnp.where(start(i) > t, i - 1, i)
+    i = jnp.where((i + 1 < blocks) & (start(i + 1) <= t), i + 1, i)
+    return i, i + t - start(i)
 
 
 def _direct_chunk(n: int, level: str) -> int:

@@ -270,6 +270,39 @@ def test_direct_sum_matches_dense(unbounded_scene, level):
     np.testing.assert_allclose(np.asarray(moved(x)), np.asarray(op(x)), rtol=0, atol=1e-12)
 
 
+def test_tiles_enumerate_the_upper_triangle():
+    from jaxsd._farfield import _upper_pair
+
+    for blocks in (1, 2, 3, 7, 32, 3125):  # 3125: the tiles of 10^5 spheres
+        i, j = _upper_pair(jnp.arange(blocks * (blocks + 1) // 2), blocks)
+        expected = np.array([(a, b) for a in range(blocks) for b in range(a, blocks)])
+        np.testing.assert_array_equal(np.stack([i, j], -1), expected)
+
+
+@pytest.mark.parametrize("level", LEVEL_TIERS)
+def test_direct_sum_in_tiles_matches_dense(unbounded_scene, level, monkeypatch):
+    """Each pair once for both directions (M_ji = M_ij^T), in tiles: 15 spheres in tiles
+    of 4 (diagonal tiles, off-diagonal ones, one padding sphere), against the dense
+    grand mobility; and the derivative of y . M x with respect to the centres."""
+    from jaxsd import _farfield
+
+    monkeypatch.setattr(_farfield, "TILED_FROM", 2)
+    monkeypatch.setattr(_farfield, "TILE", 4)
+    position, radius = unbounded_scene
+    matrix = np.asarray(grand_mobility(position, radius, level))
+    op = farfield_operator(position, radius, None, level, chunk=3)  # chunk: a fresh trace
+    assert _relative_error(op, matrix, 0) < 1e-13
+    if level != "FTS":
+        return
+    rng = np.random.default_rng(2)
+    x, y = rng.normal(size=(2, matrix.shape[0]))
+    tiled = jax.grad(lambda p: y @ farfield_operator(p, radius, None, level, chunk=3)(x))
+    dense = jax.grad(lambda p: y @ grand_mobility(p, radius, level) @ x)
+    expected = np.asarray(dense(jnp.asarray(position)))
+    got = np.asarray(tiled(jnp.asarray(position)))
+    np.testing.assert_allclose(got, expected, rtol=0, atol=1e-12 * np.abs(expected).max())
+
+
 @pytest.mark.tier2  # compiles a traced build of the operator (~30 s)
 def test_operator_inside_jit(periodic_scene):
     position, radius = periodic_scene
