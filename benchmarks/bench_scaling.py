@@ -18,7 +18,9 @@ the other N - 100 fixed (N spheres in all). Model ``StokesianDynamics(level)`` (
 FTS + lubrication), constraint ``jaxsd.IterativeSolve(far_field=...)``: GMRES at
 ``--tolerance`` on the saddle-point system, the far field by spectral Ewald
 (``jaxsd._farfield.farfield_operator``) at the same tolerance (``--tolerance 1e-8``
-is ``jaxsd.matrix_free_far_field``'s default).
+is ``jaxsd.matrix_free_far_field``'s default). ``--constraint direct``: the dense
+``jaxsd.DirectElimination()`` instead (what ``constraint=None`` picks for periodic beds),
+rows marked ``constraint: "direct"`` (the figure draws the iterative rows only).
 
 Every (N, level) runs in a fresh subprocess (``--worker``), so that its peak resident
 memory (``resource.getrusage(RUSAGE_SELF).ru_maxrss``; XLA's buffers included, which
@@ -141,14 +143,14 @@ def maxrss_gib() -> float:
     return resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 2.0**20  # kB on Linux
 
 
-def worker(n, level, mobile_count, tolerance, repeats, steps, t1, max_steps):
+def worker(n, level, mobile_count, tolerance, repeats, steps, t1, max_steps, method="iterative"):
     """One (N, level) in this process; returns the row."""
     import jax
 
     jax.config.update("jax_enable_x64", True)
     import jaxsd
 
-    row = dict(n=n, level=level, mobile=mobile_count, tolerance=tolerance)
+    row = dict(n=n, level=level, mobile=mobile_count, tolerance=tolerance, constraint=method)
     centres, box, row["packing_s"] = packing_for(n)
     if mobile_count == 1:
         mobile, fixed = free_point(centres, box)[None], centres
@@ -160,8 +162,11 @@ def worker(n, level, mobile_count, tolerance, repeats, steps, t1, max_steps):
     row["n_fixed"] = int(fixed.shape[0])
     row["n_total"] = int(fixed.shape[0] + mobile.shape[0])
     model = jaxsd.StokesianDynamics(level=level)
-    constraint = jaxsd.IterativeSolve(tolerance=tolerance,
-                                      far_field=SpectralFarField(tolerance))  # fmt: skip
+    if method == "direct":
+        constraint = jaxsd.DirectElimination()
+    else:
+        constraint = jaxsd.IterativeSolve(tolerance=tolerance,
+                                          far_field=SpectralFarField(tolerance))  # fmt: skip
     row["memory_estimate"] = constraint.memory_estimate(
         jaxsd.Scene(mobile, fixed, radius=1.0, box=box), model
     )
@@ -228,7 +233,8 @@ def plot(rows, path, tolerance):
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    every = [r for r in rows if r["tolerance"] == tolerance]
+    every = [r for r in rows if r["tolerance"] == tolerance
+             and r.get("constraint", "iterative") == "iterative"]  # fmt: skip
     rows = [r for r in every if not r.get("superseded")]  # repeated at a lower load
     fig, ax = plt.subplots(figsize=(9.6, 4.8))
     for mobile, marker in ((1, "o"), (100, "s")):
@@ -288,11 +294,12 @@ def main():
     parser.add_argument("--json", default=os.path.join(HERE, "scaling.json"))
     parser.add_argument("--figure", default=os.path.join(HERE, "figures", "scaling.png"))
     parser.add_argument("--plot-only", action="store_true")
+    parser.add_argument("--constraint", choices=["iterative", "direct"], default="iterative")
     parser.add_argument("--worker", action="store_true", help=argparse.SUPPRESS)
     args = parser.parse_args()
     if args.worker:
         row = worker(args.sizes[0], args.levels[0], args.mobile, args.tolerance, args.repeats,
-                     args.steps, args.t1, args.max_steps)  # fmt: skip
+                     args.steps, args.t1, args.max_steps, args.constraint)  # fmt: skip
         print("ROW " + json.dumps(row), flush=True)
         return
     rows = []
@@ -308,7 +315,8 @@ def main():
                 command = [sys.executable, os.path.abspath(__file__), "--worker", "--sizes",
                            str(n), "--levels", level, "--mobile", str(args.mobile),
                            "--tolerance", str(args.tolerance), "--repeats", str(args.repeats),
-                           "--t1", str(args.t1), "--max-steps", str(args.max_steps)]  # fmt: skip
+                           "--t1", str(args.t1), "--max-steps", str(args.max_steps),
+                           "--constraint", args.constraint]  # fmt: skip
                 if args.steps:
                     command.append("--steps")
                 load0 = os.getloadavg()
@@ -323,8 +331,9 @@ def main():
                 row = json.loads(lines[-1][4:])
                 row.update(worker_wall_s=wall, load_before=load0, date=time.strftime(
                     "%Y-%m-%d %H:%M UTC", time.gmtime()), **header)  # fmt: skip
-                rows = [r for r in rows if (r["n"], r["level"], r["mobile"],
-                        r["tolerance"]) != (n, level, args.mobile, args.tolerance)]  # fmt: skip
+                key = (n, level, args.mobile, args.tolerance, args.constraint)
+                rows = [r for r in rows if (r["n"], r["level"], r["mobile"], r["tolerance"],
+                        r.get("constraint", "iterative")) != key]  # fmt: skip
                 rows.append(row)
                 step = f"{row['step_s']:.3g} s" if "step_s" in row else "-"
                 print(f"| {level} | {n} | {args.mobile} | {row['evaluation_s']:.3g} s "
