@@ -229,11 +229,9 @@ class DirectSumOperator(FarFieldOperator):
         size = blocks * TILE
         pad = size - n
         radius = jnp.broadcast_to(radius, (n,))
-        # Padding spheres are masked out; spread along x so that no pair of them coincides.
-        far = position[-1] + 10.0 * (1.0 + jnp.max(radius))
-        filler = far + jnp.arange(1, pad + 1, dtype=position.dtype)[:, None] * jnp.array(
-            [3.0 * (1.0 + jnp.max(radius)), 0.0, 0.0], position.dtype
-        )
+        # Padding spheres (copies of the last) are masked out of every pair, as are the
+        # diagonal and lower triangle of the diagonal tiles.
+        filler = jnp.broadcast_to(position[-1], (pad, 3))
         position = jnp.concatenate([position, filler])
         radius = jnp.concatenate([radius, jnp.broadcast_to(radius[-1], (pad,))])
         x = jnp.concatenate([x, jnp.zeros((pad, k), x.dtype)])
