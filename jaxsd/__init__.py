@@ -38,6 +38,7 @@ from ._extrema import refine_extrema as refine_extrema
 from ._iterative import BlockDiagonal as BlockDiagonal
 from ._iterative import IterativeSolve as IterativeSolve
 from ._iterative import MobileCholesky as MobileCholesky
+from ._iterative import PairBlocks as PairBlocks
 from ._iterative import matrix_free_far_field as matrix_free_far_field
 from ._local import LocalSolve as LocalSolve
 from ._models import AbstractModel as AbstractModel

@@ -38,7 +38,9 @@ complement S = I + D^1/2 L~_mm D^1/2 (the lubrication plus the single-sphere dra
     V^ = S^-1 (-r_2 - P r_1),      lambda^ = r_1 + P^T V^.
 
 ``BlockDiagonal`` keeps the sphere-diagonal q x q blocks of L_mm (exact for one mobile
-sphere, whose lubrication with the bed is all in its diagonal block); ``MobileCholesky``
+sphere, whose lubrication with the bed is all in its diagonal block); ``PairBlocks`` (the
+default) adds each mobile-mobile pair's exact 2q x 2q inverse as an additive Schwarz
+correction (about half the GMRES products of block Jacobi on suspensions); ``MobileCholesky``
 the whole mobile-mobile block, factored densely (for many mobile spheres close to each
 other; O((n q)^3), meant for n q up to about 10^3). FSD uses an incomplete Cholesky
 factor of the same matrix for all-mobile suspensions.
@@ -105,6 +107,7 @@ __all__ = [
     "IterativeSolution",
     "IterativeSolve",
     "MobileCholesky",
+    "PairBlocks",
     "default_constraint",
     "dense_far_field",
     "iterative_solve",
@@ -170,6 +173,49 @@ class BlockDiagonal(AbstractPreconditioner):
         diagonal = lubrication.diagonal_blocks()[:n] + jnp.eye(q, dtype=lubrication.blocks.dtype)
         inverse = jnp.linalg.inv(diagonal)
         return lambda r: jnp.einsum("nab,nb->na", inverse, r)
+
+
+class PairBlocks(AbstractPreconditioner):
+    """S from the sphere-diagonal blocks (as :class:`BlockDiagonal`) plus, for each pair of
+    two mobile spheres, the exact inverse of S restricted to the pair in place of its two
+    diagonal blocks' inverses: an additive Schwarz correction over the pairs (Smith,
+    Bjorstad & Gropp, Domain Decomposition, 1996, ch. 1; Saad 2003, sec. 14.3),
+
+        S^-1 ~ D^-1 + sum_p R_p^T ([[S_ii, L_ij], [L_ji, S_jj]]^-1 - diag(S_ii^-1, S_jj^-1)) R_p,
+
+    with S_ii = I + L~_ii the diagonal blocks. It keeps what block Jacobi loses: two
+    spheres close together moving as one (that mode is nearly free of lubrication, so
+    diag(S_ii)^-1 makes it ~0). Symmetric, O(pairs q^3) to build and O(pairs q^2) to
+    apply; the same as :class:`BlockDiagonal` for one mobile sphere. Measured on the
+    all-mobile suspensions of ``benchmarks/bench_suspension.py`` (GMRES products at
+    1e-5): 18 -> 12 at N = 256 (:class:`MobileCholesky`'s dense factor: 12), 24 -> 13 at
+    1024; at 1e-8 31 -> 17 at 1024."""
+
+    def factor(self, lubrication, n, q):
+        dtype = lubrication.blocks.dtype
+        diagonal = lubrication.diagonal_blocks()[:n] + jnp.eye(q, dtype=dtype)
+        inverse = jnp.linalg.inv(diagonal)
+        i, j, b = lubrication.pair_i, lubrication.pair_j, lubrication.blocks
+        both = j < n  # a pair of two mobile spheres (a fixed partner is not an unknown)
+        j_safe = jnp.where(both, j, 0)
+        pair = jnp.concatenate([
+            jnp.concatenate([diagonal[i], b[:, :q, q:]], axis=-1),
+            jnp.concatenate([b[:, q:, :q], diagonal[j_safe]], axis=-1),
+        ], axis=-2)  # fmt: skip
+        pair = jnp.where(both[:, None, None], pair, jnp.eye(2 * q, dtype=dtype))
+        zero = jnp.zeros_like(inverse[i])
+        separate = jnp.concatenate([
+            jnp.concatenate([inverse[i], zero], axis=-1),
+            jnp.concatenate([zero, inverse[j_safe]], axis=-1),
+        ], axis=-2)  # fmt: skip
+        correction = jnp.where(both[:, None, None], jnp.linalg.inv(pair) - separate, 0.0)
+
+        def apply(r):
+            z = jnp.einsum("nab,nb->na", inverse, r)
+            z_pair = jnp.einsum("pab,pb->pa", correction, jnp.concatenate([r[i], r[j_safe]], -1))
+            return z.at[i].add(z_pair[:, :q]).at[j_safe].add(z_pair[:, q:])
+
+        return apply
 
 
 class MobileCholesky(AbstractPreconditioner):
@@ -241,7 +287,8 @@ class IterativeSolve(AbstractConstraint):
             it, relative to the right-hand side (default 1e-8).
         max_steps: GMRES restart cycles allowed (default 50).
         restart: Krylov vectors per cycle (default 30).
-        preconditioner: :class:`BlockDiagonal` (default) or :class:`MobileCholesky`.
+        preconditioner: :class:`PairBlocks` (default), :class:`BlockDiagonal` or
+            :class:`MobileCholesky`.
         far_field: ``(boundary, position, radius, level) -> (x -> M^inf x)`` (default
             :func:`dense_far_field`).
         capacity: the pair list's room per moving sphere: it holds ``capacity`` times the
@@ -259,7 +306,7 @@ class IterativeSolve(AbstractConstraint):
     tolerance: float = eqx.field(static=True, default=DEFAULT_TOLERANCE)
     max_steps: int = eqx.field(static=True, default=50)
     restart: int = eqx.field(static=True, default=30)
-    preconditioner: AbstractPreconditioner = BlockDiagonal()
+    preconditioner: AbstractPreconditioner = PairBlocks()
     far_field: Callable = eqx.field(static=True, default=dense_far_field)
     capacity: int | None = eqx.field(static=True, default=None)
     throw: bool = eqx.field(static=True, default=True)
@@ -274,8 +321,9 @@ class IterativeSolve(AbstractConstraint):
             if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < 1:
                 raise ValueError(f"IterativeSolve {name} must be a positive int; got {value!r}")
         if not isinstance(self.preconditioner, AbstractPreconditioner):
-            raise TypeError("IterativeSolve preconditioner must be BlockDiagonal() or "
-                            f"MobileCholesky(); got {self.preconditioner!r}")  # fmt: skip
+            raise TypeError("IterativeSolve preconditioner must be PairBlocks(), "
+                            "BlockDiagonal() or MobileCholesky(); got "
+                            f"{self.preconditioner!r}")  # fmt: skip
 
     @property
     def _capacity(self) -> int:

@@ -17,6 +17,7 @@ from jaxsd._iterative import (
     BlockDiagonal,
     IterativeSolve,
     MobileCholesky,
+    PairBlocks,
     iterative_solve,
 )
 from jaxsd._mobility import grand_mobility
@@ -231,8 +232,42 @@ def test_agrees_with_direct_elimination_in_a_periodic_packing(periodic_scene, le
     _assert_agrees(SOLVER, periodic_scene, model, it, _direct(periodic_scene, model))
 
 
+def _synthetic_lubrication(pairs, count, q, seed):
+    """A SparseLubrication of random symmetric positive semi-definite 2q x 2q pair blocks."""
+    from jaxsd._sparse_lubrication import SparseLubrication
+
+    rng = np.random.default_rng(seed)
+    a = rng.normal(size=(len(pairs), 2 * q, 2 * q))
+    blocks = np.einsum("pab,pcb->pac", a, a) * rng.uniform(0.1, 50.0, (len(pairs), 1, 1))
+    i, j = (jnp.asarray(v) for v in np.array(pairs).T)
+    return SparseLubrication(i, j, jnp.asarray(blocks), count)
+
+
+@pytest.mark.parametrize("q", (3, 6))
+def test_pair_blocks_preconditioner(q):
+    """PairBlocks: with one mobile-mobile pair (and pairs with fixed spheres) it is the
+    exact inverse of S = I + L_mm (MobileCholesky's dense factor); with pairs sharing
+    spheres, a symmetric operator that differs from block Jacobi only through the
+    mobile-mobile pairs."""
+    n = 3  # spheres 0-2 mobile, 3-4 fixed
+    lone = _synthetic_lubrication([(0, 1), (0, 3), (1, 4), (2, 3)], 5, q, seed=1)
+    r = jnp.asarray(np.random.default_rng(2).normal(size=(n, q)))
+    expected = MobileCholesky().factor(lone, n, q)(r)
+    np.testing.assert_allclose(PairBlocks().factor(lone, n, q)(r), expected,
+                               rtol=0, atol=1e-12 * float(jnp.max(jnp.abs(expected))))  # fmt: skip
+    shared = _synthetic_lubrication([(0, 1), (1, 2), (0, 2), (0, 3), (2, 4)], 5, q, seed=3)
+    apply = PairBlocks().factor(shared, n, q)
+    basis = jnp.eye(n * q).reshape(n * q, n, q)
+    matrix = np.asarray(jax.vmap(apply)(basis).reshape(n * q, n * q))
+    np.testing.assert_allclose(matrix, matrix.T, rtol=0, atol=1e-12 * np.abs(matrix).max())
+    only_fixed = _synthetic_lubrication([(0, 3), (1, 4), (2, 3)], 5, q, seed=4)
+    np.testing.assert_allclose(PairBlocks().factor(only_fixed, n, q)(r),
+                               BlockDiagonal().factor(only_fixed, n, q)(r), rtol=0,
+                               atol=1e-14)  # fmt: skip
+
+
 @pytest.mark.tier2  # two compilations of the solve and the direct path, about 25 s
-@pytest.mark.parametrize("preconditioner", (BlockDiagonal(), MobileCholesky()))
+@pytest.mark.parametrize("preconditioner", (BlockDiagonal(), MobileCholesky(), PairBlocks()))
 def test_several_mobile_spheres_close_together(preconditioner):
     # Four mobile spheres, two of them 1e-3 apart (a mobile-mobile lubrication pair the
     # block-diagonal preconditioner leaves out), near a small unbounded bed.
