@@ -84,6 +84,7 @@ from ._constraint import (
     AbstractConstraint,
     ConstraintSolution,
     DirectElimination,
+    apply_pairs,
     fixed_motion,
     prescribed_load,
     sizes,
@@ -210,12 +211,9 @@ class PairBlocks(AbstractPreconditioner):
         ], axis=-2)  # fmt: skip
         correction = jnp.where(both[:, None, None], jnp.linalg.inv(pair) - separate, 0.0)
 
-        def apply(r):
-            z = jnp.einsum("nab,nb->na", inverse, r)
-            z_pair = jnp.einsum("pab,pb->pa", correction, jnp.concatenate([r[i], r[j_safe]], -1))
-            return z.at[i].add(z_pair[:, :q]).at[j_safe].add(z_pair[:, q:])
-
-        return apply
+        return lambda r: (
+            jnp.einsum("nab,nb->na", inverse, r) + apply_pairs(correction, i, j_safe, r)
+        )
 
 
 class MobileCholesky(AbstractPreconditioner):
