@@ -54,7 +54,9 @@ SMALL_SCENE_OPTIONS = {**COMPILER_OPTIONS, "xla_backend_optimization_level": 1}
 
 #: The options where ``XLA_FLAGS`` names an optimisation level of the user's own (the
 #: test suite's -O0, say): that choice is kept.
-_USER_LEVEL_OPTIONS = {"xla_cpu_use_fusion_emitters": False}
+_USER_LEVEL_OPTIONS = {
+    key: value for key, value in COMPILER_OPTIONS.items() if key != "xla_backend_optimization_level"
+}
 
 #: True once :func:`setup_compilation` has put its own level into ``XLA_FLAGS``.
 _LEVEL_FLAG_IS_OURS = False
