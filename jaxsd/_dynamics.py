@@ -387,15 +387,17 @@ def _flag_start(trajectory: Trajectory, overlap, nonfinite, t0, ts) -> Trajector
     return eqx.tree_at(lambda tr: [getattr(tr, n) for n in names], trajectory, values)
 
 
+# The bed is prepared outside the trajectory programs (``cache``: :func:`_bed_cache`), by
+# the compiled bed factorisation ``velocities`` uses too: the programs are smaller, and one
+# preparation serves every run on the bed (a second ``simulate``, the programs of
+# ``dividing_offset``) instead of one traced and compiled into each.
 @jit(what="the trajectory solve", persist=True)
-def _run(scene, mobile0, t0, t1, rtol, atol, ts, config):
-    cache = config.constraint.prepare(scene, config.model)
+def _run(scene, cache, mobile0, t0, t1, rtol, atol, ts, config):
     return _solve_one(scene, cache, mobile0, t0, t1, rtol, atol, ts, config)
 
 
 @jit(what="the batched trajectory solve", persist=True)
-def _run_batch(scene, mobile0, t0, t1, rtol, atol, ts, config, batch_size=None):
-    cache = config.constraint.prepare(scene, config.model)  # once for the whole batch
+def _run_batch(scene, cache, mobile0, t0, t1, rtol, atol, ts, config, batch_size=None):
     one = lambda x: _solve_one(scene, cache, x, t0, t1, rtol, atol, ts, config)  # noqa: E731
     if batch_size is None:
         return jax.vmap(one)(mobile0)
@@ -406,10 +408,9 @@ def _run_batch(scene, mobile0, t0, t1, rtol, atol, ts, config, batch_size=None):
 
 def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, save_velocities,
             has_ts, adjoint, planar_ok, on_overlap, contact=None) -> _Config:  # fmt: skip
-    from ._contact import WithContact, check_contact
-    from ._iterative import default_constraint
-    from ._models import StokesianDynamics, check_model
-    from ._scene import check_box, check_scene_argument, check_size_ratios
+    from ._contact import check_contact
+    from ._models import check_model
+    from ._scene import check_scene_argument
 
     # Argument checks before any tracing (tests/test_bad_input.py).
     check_scene_argument(scene, "simulate", contact)
@@ -425,11 +426,6 @@ def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, sa
     check_contact(contact)
     if solver is not None and not isinstance(solver, diffrax.AbstractSolver):
         raise TypeError(f"simulate: solver must be a diffrax solver, got {solver!r}")
-    if constraint is None:
-        constraint = default_constraint(scene, model)
-    if contact is not None:
-        constraint = WithContact(constraint, contact)
-
     stops = () if stop is None else (tuple(stop) if isinstance(stop, (tuple, list)) else (stop,))
     for s in stops:
         if not isinstance(s, AbstractStopCondition):
@@ -445,14 +441,11 @@ def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, sa
     if not isinstance(max_steps, int) or isinstance(max_steps, bool) or max_steps < 1:
         raise ValueError(f"max_steps must be a positive int, got {max_steps!r}")
     _check_stop_spheres(stops, scene)
-    model = StokesianDynamics() if model is None else model
     adjoint = diffrax.RecursiveCheckpointAdjoint() if adjoint is None else adjoint
     if not isinstance(adjoint, diffrax.AbstractAdjoint):
         raise TypeError(f"simulate: adjoint must be a diffrax adjoint (e.g. "
                         f"diffrax.ForwardMode()), got {adjoint!r}")  # fmt: skip
-    check_size_ratios(scene, model, "simulate")
-    check_box(scene, model, "simulate")
-    constraint = constraint.for_scene(scene, model)
+    model, constraint = _strategy(scene, model, constraint, contact)
     return _Config(
         model=model,
         constraint=constraint,
@@ -462,6 +455,73 @@ def _config(scene, model, constraint, solver, stop, max_steps, planar, dense, sa
         adjoint=adjoint,
         stop_on_overlap=on_overlap is OnOverlap.STOP,
     )  # fmt: skip
+
+
+def _strategy(scene, model, constraint, contact, caller="simulate"):
+    """The model and constraint strategy a run uses: the defaults filled in, the contact
+    model added, :meth:`AbstractConstraint.for_scene` applied (after the bed's checks of
+    size ratios and box)."""
+    from ._contact import WithContact
+    from ._iterative import default_constraint
+    from ._models import StokesianDynamics
+    from ._scene import check_box, check_size_ratios
+
+    if constraint is None:
+        constraint = default_constraint(scene, model)
+    if contact is not None:
+        constraint = WithContact(constraint, contact)
+    model = StokesianDynamics() if model is None else model
+    check_size_ratios(scene, model, caller)
+    check_box(scene, model, caller)
+    return model, constraint.for_scene(scene, model)
+
+
+class PreparedBed(eqx.Module):
+    """A bed prepared for trajectory solves (:func:`prepare_bed`): ``constraint.prepare``
+    with the model and strategy it was made for. jaxsd's drivers that compile programs
+    running :func:`simulate` on one bed (``dividing_offset``) prepare it once and pass it
+    in, so the programs neither trace nor compute the preparation."""
+
+    model: AbstractModel
+    constraint: AbstractConstraint
+    cache: object
+
+
+def prepare_bed(scene, *, model=None, constraint=None, contact=None,
+                caller="simulate") -> PreparedBed:  # fmt: skip
+    """The :class:`PreparedBed` of ``scene`` for runs with these ``model``, ``constraint``
+    and ``contact`` (as :func:`simulate` resolves them; ``caller`` names the function in
+    the bed checks' errors)."""
+    from ._velocities import prepared_cache
+
+    model, constraint = _strategy(scene, model, constraint, contact, caller)
+    return PreparedBed(model, constraint, prepared_cache(scene, model, constraint))
+
+
+def _same(a, b) -> bool:
+    """Whether two strategies (or models) are equal, decidably at trace time: an equality
+    that needs traced arrays counts as different."""
+    if a is b:
+        return True
+    try:
+        return type(a) is type(b) and eqx.tree_equal(a, b) is True
+    except Exception:  # an array comparison under a trace
+        return False
+
+
+def _bed_cache(scene, config: _Config, bed: PreparedBed | None):
+    """The bed's preparation for a run of ``config``: ``bed``'s where it was made for the
+    same model and strategy (else it is not used: a preparation of another strategy would
+    give wrong velocities), else :func:`jaxsd._velocities.prepared_cache`'s."""
+    from ._velocities import prepared_cache
+
+    if (
+        bed is not None
+        and _same(bed.model, config.model)
+        and _same(bed.constraint, config.constraint)
+    ):
+        return bed.cache
+    return prepared_cache(scene, config.model, config.constraint)
 
 
 def _check_stop_spheres(stops, scene) -> None:
@@ -735,13 +795,46 @@ def simulate(
     works (pass ``planar=True`` for planar sweeps); :func:`simulate_batch` does the common
     case (many initial positions, one bed, the bed factored once).
     """
+    return _simulate(scene, None, t1=t1, t0=t0, model=model, constraint=constraint, rtol=rtol,
+                     atol=atol, solver=solver, max_steps=max_steps, ts=ts, stop=stop,
+                     throw=throw, planar=planar, dense=dense,
+                     save_velocities=save_velocities, adjoint=adjoint, on_overlap=on_overlap,
+                     contact=contact)  # fmt: skip
+
+
+def _simulate(
+    scene,
+    bed: PreparedBed | None,
+    *,
+    t1,
+    t0=DEFAULT_T0,
+    model=None,
+    constraint=None,
+    rtol=DEFAULT_RTOL,
+    atol=DEFAULT_ATOL,
+    solver=None,
+    max_steps=DEFAULT_MAX_STEPS,
+    ts=None,
+    stop=None,
+    throw=DEFAULT_THROW,
+    planar=None,
+    dense=DEFAULT_DENSE,
+    save_velocities=DEFAULT_SAVE_VELOCITIES,
+    adjoint=None,
+    on_overlap=DEFAULT_ON_OVERLAP,
+    contact=None,
+) -> Trajectory:
+    """:func:`simulate`, with the bed's preparation from ``bed`` (:func:`prepare_bed`) where
+    it fits the run, for jaxsd's drivers."""
     config = _config(scene, model, constraint, solver, stop, max_steps, planar, dense,
                      save_velocities, ts is not None, adjoint,
                      planar_ok=_planarity(scene), on_overlap=on_overlap,
                      contact=contact)  # fmt: skip
     t0, t1, rtol, atol, ts = _times(t0, t1, rtol, atol, ts)
     _check_memory(scene, config, ts)
-    trajectory = _differentiable(_run, scene, scene.mobile, t0, t1, rtol, atol, ts, config)
+    cache = _bed_cache(scene, config, bed)
+    trajectory = _differentiable(_run, scene, cache, scene.mobile, t0, t1, rtol, atol, ts,
+                                 config)  # fmt: skip
     return _maybe_throw(_named(trajectory), throw)
 
 
@@ -819,8 +912,9 @@ def simulate_batch(
                          f"integer, got {batch_size!r}")  # fmt: skip
     if batch_size is not None and batch_size >= positions.shape[0]:
         batch_size = None  # one group of all: the vmapped call itself
-    trajectory = _differentiable(_run_batch, scene, positions, t0, t1, rtol, atol, ts, config,
-                                 batch_size)  # fmt: skip
+    cache = _bed_cache(scene, config, None)  # once for the whole batch
+    trajectory = _differentiable(_run_batch, scene, cache, positions, t0, t1, rtol, atol, ts,
+                                 config, batch_size)  # fmt: skip
     return _maybe_throw(_named(trajectory), throw)
 
 

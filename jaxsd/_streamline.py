@@ -63,7 +63,7 @@ import jax
 import jax.numpy as jnp
 
 from ._compile import jit
-from ._dynamics import simulate
+from ._dynamics import PreparedBed, _simulate, prepare_bed
 from ._stops import CrossPlane, Result
 
 __all__ = [
@@ -151,11 +151,10 @@ def _tangential_velocity(scene, centre_position, psi, gap, model, constraint, ca
 
 
 @jit
-def _stagnation_newton(scene, centre_position, psi0, gap, model, constraint, iterations):
-    cache = constraint.prepare(scene, model)
-
+def _stagnation_newton(scene, bed: PreparedBed, centre_position, psi0, gap, iterations):
     def f(psi):
-        return _tangential_velocity(scene, centre_position, psi, gap, model, constraint, cache)
+        return _tangential_velocity(scene, centre_position, psi, gap, bed.model,
+                                    bed.constraint, bed.cache)  # fmt: skip
 
     def step(_, psi):
         value, slope = jax.jvp(f, (psi,), (jnp.ones_like(psi),))
@@ -186,15 +185,15 @@ def stagnation_angle(
         ``(psi_s, u_psi(psi_s))``: the angle (radians, :func:`polar_angle` convention) and
         the residual tangential velocity there.
     """
-    from ._constraint import DirectElimination
-    from ._models import StokesianDynamics
+    model, constraint = _defaults(model, constraint)
+    bed = prepare_bed(scene, model=model, constraint=constraint, caller="stagnation_angle")
+    return _stagnation(scene, centre, bed, gap, guess, iterations)
 
-    model = StokesianDynamics() if model is None else model
-    constraint = DirectElimination() if constraint is None else constraint
-    psi, residual = _stagnation_newton(scene, jnp.asarray(centre, dtype=float),
+
+def _stagnation(scene, centre, bed: PreparedBed, gap, guess, iterations):
+    psi, residual = _stagnation_newton(scene, bed, jnp.asarray(centre, dtype=float),
                                        jnp.asarray(guess, dtype=float),
-                                       jnp.asarray(gap, dtype=float), model, constraint,
-                                       iterations)  # fmt: skip
+                                       jnp.asarray(gap, dtype=float), iterations)  # fmt: skip
     psi, residual = float(psi), float(residual)
     if not (math.isfinite(psi) and math.isfinite(residual)):
         raise ValueError(
@@ -230,42 +229,42 @@ class DividingProblem(eqx.Module):
         )
 
 
-def _end_angle(problem, d, T, rtol, atol, model, constraint, max_steps):
-    trajectory = simulate(problem.at(d), t1=T, planar=True, model=model, constraint=constraint,
-                          rtol=rtol, atol=atol, dense=False, max_steps=max_steps,
-                          adjoint=diffrax.ForwardMode())  # fmt: skip
+def _end_angle(problem, d, T, rtol, atol, model, constraint, max_steps, bed=None):
+    trajectory = _simulate(problem.at(d), bed, t1=T, planar=True, model=model,
+                           constraint=constraint, rtol=rtol, atol=atol, dense=False,
+                           max_steps=max_steps, adjoint=diffrax.ForwardMode())  # fmt: skip
     return polar_angle(trajectory.position[-1, 0], problem.centre), trajectory.result
 
 
 @jit
-def _angle_and_slope(problem, d, T, rtol, atol, model, constraint, max_steps):
-    """psi(d, T) and dpsi/dd by one forward-mode (jvp) solve."""
+def _angle_and_slope(problem, d, T, rtol, atol, model, constraint, max_steps, bed=None):
+    """psi(d, T) and dpsi/dd by one forward-mode (jvp) solve (``bed``: the problem's bed
+    prepared outside, :func:`jaxsd._dynamics.prepare_bed`; None: inside)."""
 
     def f(x):
-        return _end_angle(problem, x, T, rtol, atol, model, constraint, max_steps)
+        return _end_angle(problem, x, T, rtol, atol, model, constraint, max_steps, bed)
 
     psi, slope, result = jax.jvp(f, (d,), (jnp.ones_like(d),), has_aux=True)
     return psi, slope, result
 
 
-def _default_psi_s(problem, model, constraint, psi_s):
+def _default_psi_s(problem, bed: PreparedBed, psi_s):
     """The given stagnation angle, else that of the problem's sphere (:func:`stagnation_angle`)."""
     if psi_s is not None:
         return psi_s
-    return stagnation_angle(problem.at(0.0), problem.centre, model=model,
-                            constraint=constraint)[0]  # fmt: skip
+    return _stagnation(problem.at(0.0), problem.centre, bed, STAGNATION_GAP, 0.0, 8)[0]
 
 
 @jit
-def _label(problem, d, t1, rtol, atol, model, constraint, max_steps, psi_s):
+def _label(problem, d, t1, rtol, atol, model, constraint, max_steps, psi_s, bed=None):
     """Channel label (+1 A / -1 B) of the run stopped at the centre sphere's plane; if it
     ended before (still lingering at t1, or an overlap stop), the side of the stagnation
     angle it is on: sign(psi - psi_s). (Labelling by sign(psi) alone biased d* by ~1e-4:
     a run sitting at the saddle is at psi ~ psi_s, not at 0.)"""
-    trajectory = simulate(problem.at(d), t1=t1, planar=True, model=model,
-                          constraint=constraint, rtol=rtol, atol=atol, dense=False,
-                          max_steps=max_steps,
-                          stop=CrossPlane(problem.centre[0], sphere=0))  # fmt: skip
+    trajectory = _simulate(problem.at(d), bed, t1=t1, planar=True, model=model,
+                           constraint=constraint, rtol=rtol, atol=atol, dense=False,
+                           max_steps=max_steps,
+                           stop=CrossPlane(problem.centre[0], sphere=0))  # fmt: skip
     end = trajectory.position[-1, 0]
     side = jnp.where(polar_angle(end, problem.centre) > psi_s, 1, -1)
     label = jnp.where(trajectory.result == Result.event, channel_2d11(end, problem.centre),
@@ -341,14 +340,17 @@ def dividing_offset(
     """
     model, constraint = _defaults(model, constraint)
     start = time.perf_counter()
-    psi_s = _default_psi_s(problem, model, constraint, psi_s)
+    # the bed prepared once, for the stagnation angle and every trajectory program
+    bed = prepare_bed(problem.scene, model=model, constraint=constraint,
+                      caller="dividing_offset")  # fmt: skip
+    psi_s = _default_psi_s(problem, bed, psi_s)
     lo, hi = (float(v) for v in bracket)
     d = 0.5 * (lo + hi) if guess is None else float(guess)
     args = tuple(jnp.asarray(v, dtype=float) for v in (T, rtol, atol))
     history, solves, newton_steps, converged = [], 0, 0, False
     for _ in range(max_iterations):
         psi, slope, result = _angle_and_slope(problem, jnp.asarray(d, dtype=float), *args,
-                                              model, constraint, max_steps)  # fmt: skip
+                                              model, constraint, max_steps, bed=bed)  # fmt: skip
         solves += 1
         g, slope, result = float(psi) - psi_s, float(slope), int(result)
         if g == 0.0 and result == Result.successful:
@@ -399,15 +401,16 @@ def dividing_offset_bisection(
     half-bracket is below ``tol`` (so the midpoint is within ``tol`` of d*)."""
     model, constraint = _defaults(model, constraint)
     start = time.perf_counter()
-    psi_s = _default_psi_s(problem, model, constraint, psi_s)
-    psi_s = jnp.asarray(psi_s, dtype=float)
+    bed = prepare_bed(problem.scene, model=model, constraint=constraint,
+                      caller="dividing_offset_bisection")  # fmt: skip
+    psi_s = jnp.asarray(_default_psi_s(problem, bed, psi_s), dtype=float)
     lo, hi = (float(v) for v in bracket)
     args = tuple(jnp.asarray(v, dtype=float) for v in (t1, rtol, atol))
     history, solves = [], 0
     while 0.5 * (hi - lo) >= tol and solves < max_iterations:
         mid = 0.5 * (lo + hi)
         label, result, t_end = _label(problem, jnp.asarray(mid, dtype=float), *args, model,
-                                      constraint, max_steps, psi_s)  # fmt: skip
+                                      constraint, max_steps, psi_s, bed=bed)  # fmt: skip
         solves += 1
         label = int(label)
         history.append((mid, label, float(t_end), "bisection"))

@@ -308,14 +308,7 @@ _KERNELS_SIZE = 16
 
 def _kernel(model, constraint, options) -> _Kernel:
     key = (model, constraint, tuple(sorted(options.items())))
-    kernel = _KERNELS.get(key)
-    if kernel is None:
-        kernel = _KERNELS[key] = _Kernel(model, constraint, options)
-        while len(_KERNELS) > _KERNELS_SIZE:
-            _KERNELS.popitem(last=False)
-    else:
-        _KERNELS.move_to_end(key)
-    return kernel
+    return _remember(_KERNELS, _KERNELS_SIZE, key, lambda: _Kernel(model, constraint, options))
 
 
 class _Prepared:
@@ -329,38 +322,75 @@ class _Prepared:
         return self.kernel(scene, self.cache, t, guess)
 
 
-def _prepared_bed(scene, model, constraint, contact=None):
-    """The :class:`_Prepared` bed of a concrete scene, from the cache when the same bed,
-    model, constraint and contact model were prepared before (the bed's checks ran then);
-    ``_UNCACHED`` for a traced scene or strategies that cannot be hashed (array-valued
-    options)."""
+def _bed_key(scene, *statics):
+    """A hashable key of the bed's values (fixed centres, radii, flow, prescribed motions,
+    the static fields) and ``statics`` (the model, the strategy, ...) for a concrete scene
+    outside every trace; None under a trace (a cached tracer would leak out of it), for a
+    traced bed, or where a static cannot be hashed (an array-valued option). The mobile
+    centres are not part of it: a bed's preparation does not read them."""
     from ._scene import _is_concrete
 
     leaves = (scene.fixed, scene.radius, scene.flow, scene.motions)
-    # Only outside every trace: under a caller's jit or vmap the bed may be concrete while
-    # the preparation would be traced (a cached tracer would leak out of that trace).
-    if not _at_top_level() or not _is_concrete(*leaves, model, constraint, contact):
-        return _UNCACHED
+    if not _at_top_level() or not _is_concrete(*leaves, *statics):
+        return None
     arrays = [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(leaves)]
     key = (
-        model, constraint, contact, scene.uniform_radius, scene.n_mobile, scene.box,
+        *statics, scene.uniform_radius, scene.n_mobile, scene.box,
         scene.ewald_radius, scene.ewald_tolerance,
         jax.tree_util.tree_structure(scene.motions),
         tuple((a.shape, a.dtype.str, a.tobytes()) for a in arrays),
     )  # fmt: skip
     try:
-        entry = _PREPARED.get(key)
-    except TypeError:  # an unhashable option (e.g. GluingForces' tolerance array)
-        return _UNCACHED
+        hash(key)
+    except TypeError:  # e.g. GluingForces' tolerance array
+        return None
+    return key
+
+
+def _remember(store: collections.OrderedDict, size: int, key, make):
+    """``store[key]``, made by ``make()`` on a miss; the ``size`` most recent kept."""
+    entry = store.get(key)
     if entry is None:
-        checked = _checked_constraint(scene, model, constraint, contact)
-        entry = _Prepared(scene, model, checked)
-        _PREPARED[key] = entry
-        while len(_PREPARED) > _PREPARED_SIZE:
-            _PREPARED.popitem(last=False)
+        entry = store[key] = make()
+        while len(store) > size:
+            store.popitem(last=False)
     else:
-        _PREPARED.move_to_end(key)
+        store.move_to_end(key)
     return entry
+
+
+def _prepared_bed(scene, model, constraint, contact=None):
+    """The :class:`_Prepared` bed of a concrete scene, from the cache when the same bed,
+    model, constraint and contact model were prepared before (the bed's checks ran then);
+    ``_UNCACHED`` for a traced scene or strategies that cannot be hashed (array-valued
+    options)."""
+    key = _bed_key(scene, model, constraint, contact)
+    if key is None:
+        return _UNCACHED
+
+    def make():
+        checked = _checked_constraint(scene, model, constraint, contact)
+        return _Prepared(scene, model, checked)
+
+    return _remember(_PREPARED, _PREPARED_SIZE, key, make)
+
+
+#: Bed preparations of trajectory solves (:func:`prepared_cache`), by the bed's values.
+_CACHES: collections.OrderedDict = collections.OrderedDict()
+_CACHES_SIZE = 4
+
+
+def prepared_cache(scene, model, constraint):
+    """``constraint.prepare(scene, model)`` for a model and strategy already resolved and
+    checked (``simulate``'s), by the compiled bed factorisation that ``velocities`` uses
+    too. For a concrete scene outside every trace the result is remembered by the bed's
+    values (the last :data:`_CACHES_SIZE` beds): a second ``simulate`` on one bed, or the
+    several programs of ``dividing_offset``, then skip the preparation (for
+    ``LocalSolve`` in a large bed, minutes). Under a trace it is computed there."""
+    key = _bed_key(scene, "trajectory", model, constraint)
+    if key is None:
+        return _prepare(scene, model, constraint)
+    return _remember(_CACHES, _CACHES_SIZE, key, lambda: _prepare(scene, model, constraint))
 
 
 _NON_FINITE = (

@@ -378,7 +378,8 @@ def nothing_compiles(monkeypatch):
         raise AssertionError("reached a compiled entry point: the input was not refused")
 
     for module, name in ((jaxsd._dynamics, "_run"), (jaxsd._dynamics, "_run_batch"),
-                         (jaxsd._velocities, "_velocities")):  # fmt: skip
+                         (jaxsd._velocities, "_velocities"),
+                         (jaxsd._velocities, "_prepare")):  # fmt: skip
         monkeypatch.setattr(module, name, compiled)
 
 

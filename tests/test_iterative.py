@@ -411,6 +411,7 @@ def test_a_trajectory_keeps_no_gluing_integral_of_the_bed(monkeypatch):
         raise _Reached
 
     monkeypatch.setattr(_dynamics, "available_memory", lambda: 64 * 2**20)
+    monkeypatch.setattr(_dynamics, "_bed_cache", lambda *args: None)  # not what is tested
     monkeypatch.setattr(_dynamics, "_run", reached)
     solver = IterativeSolve(far_field=jaxsd.matrix_free_far_field)
     with pytest.raises(_Reached):

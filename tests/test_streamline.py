@@ -110,14 +110,23 @@ def test_end_angle_slope_matches_finite_differences(shifted):
     assert slope > 0.5  # G is increasing: larger offsets go to channel A
 
 
-def test_fpf_is_one_half_at_b_zero(symmetric):
+def test_fpf_is_one_half_at_b_zero(symmetric, monkeypatch):
     """b = 0: mirror symmetry puts d* at 0 exactly; Newton started at d = 0.3 finds it."""
+    from jaxsd import _velocities
+
+    # the bed is prepared once, outside the Newton and trajectory programs (none of them
+    # prepares it again inside)
+    preparations, prepare = [], _velocities._prepare
+    monkeypatch.setattr(_velocities, "_prepare",
+                        lambda *args: preparations.append(1) or prepare(*args))  # fmt: skip
+    _velocities._CACHES.clear()
     r = dividing_offset(symmetric, T=T, bracket=(-A / 2, A / 2), guess=0.3, model=CHEAP,
                         rtol=1e-8, atol=1e-10)  # fmt: skip
     assert r.converged
     assert abs(fpf_2d11(A, r.d_star) - 0.5) < 1e-6
     assert abs(r.d_star) < 1e-8
     assert r.solves <= 5
+    assert len(preparations) == 1
 
 
 @pytest.mark.slow
@@ -149,10 +158,11 @@ def test_newton_stops_at_an_exact_root(monkeypatch):
     # exactly by the first Newton step from 0.3, must stop there.
     from jaxsd import _streamline
 
-    def linear(problem, d, *args):
+    def linear(problem, d, *args, bed=None):
         return 2.0 * (float(d) - 0.25), 2.0, int(jaxsd.Result.successful)
 
     monkeypatch.setattr(_streamline, "_angle_and_slope", linear)
+    monkeypatch.setattr(_streamline, "prepare_bed", lambda *args, **kwargs: None)
     problem = DividingProblem(scenes.two_d_11(4.5, 0.0), scenes.two_d_11_bed(4.5, 0.0)[1])
     out = dividing_offset(problem, T=1.0, bracket=(-1.0, 1.0), guess=0.3, psi_s=0.0)
     assert out.converged and out.d_star == 0.25 and out.solves == 2

@@ -111,10 +111,11 @@ def test_on_overlap_reaches_the_solve_as_given(monkeypatch):
     """Strings and members configure the same solve (captured before compiling)."""
     seen = []
 
-    def capture(scene, mobile, t0, t1, rtol, atol, ts, config):
+    def capture(scene, cache, mobile, t0, t1, rtol, atol, ts, config):
         seen.append(config)
         raise _Captured
 
+    monkeypatch.setattr(jaxsd._dynamics, "_bed_cache", lambda *args: None)
     monkeypatch.setattr(jaxsd._dynamics, "_run", capture)
     scene = Scene([[-5.0, 0.5, 0.0]], [[0.0, 0.0, 0.0]])
     for on_overlap in ("stop", OnOverlap.STOP, "continue", OnOverlap.CONTINUE):

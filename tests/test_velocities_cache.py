@@ -84,3 +84,45 @@ def test_the_same_bed_objects_skip_the_bed_key():
     other = jaxsd.velocities(moved, model=jaxsd.RotnePragerYamakawa())  # another model object
     assert len(_velocities._PREPARED) == 1  # equal by value: the same prepared bed
     np.testing.assert_array_equal(np.asarray(other.velocity), np.asarray(fresh.velocity))
+
+
+def test_trajectories_on_one_bed_share_its_preparation(monkeypatch):
+    """simulate prepares a concrete bed once (``_velocities._CACHES``, by the bed's values):
+    a second run from another start reuses it, with the numbers of a fresh preparation;
+    a traced run stores nothing."""
+    preparations, prepare = [], _velocities._prepare
+    monkeypatch.setattr(_velocities, "_prepare",
+                        lambda *args: preparations.append(1) or prepare(*args))  # fmt: skip
+    _velocities._CACHES.clear()
+    run = lambda start: jaxsd.simulate(_scene(start), t1=0.5, model=MODEL)  # noqa: E731
+    run([[-3.0, 1.0, 0.0]])
+    again = run([[-4.0, 0.5, 0.0]])
+    assert len(preparations) == 1 and len(_velocities._CACHES) == 1
+    _velocities._CACHES.clear()
+    fresh = run([[-4.0, 0.5, 0.0]])
+    assert len(preparations) == 2
+    np.testing.assert_array_equal(np.asarray(again.position), np.asarray(fresh.position))
+    _velocities._CACHES.clear()
+    traced = jax.jit(lambda x: jaxsd.simulate(_scene(x), t1=0.5, model=MODEL).position)
+    # (a traced scene is integrated in 3-D, a concrete planar one in the plane: z ~ 1e-18)
+    np.testing.assert_allclose(np.asarray(traced(jnp.array([[-4.0, 0.5, 0.0]]))),
+                               np.asarray(fresh.position), rtol=1e-12, atol=1e-15)  # fmt: skip
+    assert len(_velocities._CACHES) == 0
+
+
+def test_a_bed_prepared_for_another_strategy_is_not_used():
+    """A PreparedBed is used only by a run of the model and strategy it was made for: one
+    made for another would give that strategy's velocities."""
+    from types import SimpleNamespace
+
+    from jaxsd import _dynamics
+
+    scene = _scene([[-3.0, 1.0, 0.0]])
+    bed = _dynamics.PreparedBed(MODEL, jaxsd.DirectElimination(), cache="for RPY, direct")
+    same = SimpleNamespace(model=MODEL, constraint=jaxsd.DirectElimination())
+    assert _dynamics._bed_cache(scene, same, bed) == "for RPY, direct"
+    contact = _dynamics._strategy(scene, MODEL, None, jaxsd.Repulsion(1.0, 1e-3))[1]
+    other = SimpleNamespace(model=MODEL, constraint=contact)
+    assert _dynamics._bed_cache(scene, other, bed) != "for RPY, direct"
+    assert not _dynamics._same(jaxsd.StokesianDynamics(level="F"), jaxsd.StokesianDynamics())
+    assert _dynamics._same(jaxsd.StokesianDynamics(level="F"), jaxsd.StokesianDynamics("F"))
