@@ -43,8 +43,10 @@ waiting times at the junctions, log axes).
 The default run is the size the issue asks for (>= 10^3 dilute trajectories, 20 cells) and
 takes CPU-days on a 2-core machine (experiments/README.md, E7, for the measured cost);
 ``--quick`` is a small bed, two ratios, two starts each, two cells, a second
-(polydisperse, p = 0.2) bed with its network model only, and a crowd of 8. :class:`Config` sizes
-any run in between (``run(out, config=Config(...))``).
+(polydisperse, p = 0.2) bed with its network model only, and a crowd of 8; ``--medium``
+(:data:`MEDIUM`) the same bed with 120 dilute trajectories over five ratios, SD runs in the
+polydisperse bed and a crowd of 16. :class:`Config` sizes any run in between
+(``run(out, config=Config(...))``).
 """
 
 from __future__ import annotations
@@ -141,6 +143,12 @@ class Config:
 QUICK = Config(n=16, lubrication_range=2.5, radius_ratios=(0.3, 0.6), starts=2, cells=2,
                network_particles=4000, second_bed_starts=0, crowd=8,
                crowd_transits=1.25)  # fmt: skip
+#: ``jaxsd run E7 --medium``: the quick run's bed with capture statistics (five ratios, 24
+#: trajectories each, three cells), SD runs in the polydisperse bed, a crowd of 16; about
+#: an hour and a half on 2 cores (experiments/README.md, E7).
+MEDIUM = dataclasses.replace(QUICK, radius_ratios=(0.15, 0.3, 0.45, 0.6, 0.8), starts=24,
+                             cells=3, network_particles=20_000, second_bed_ratios=(0.3, 0.6),
+                             second_bed_starts=8, crowd=16, crowd_transits=2.0)  # fmt: skip
 
 
 def bed_radii(n: int, polydispersity: float, seed: int = 0) -> np.ndarray:
@@ -520,10 +528,12 @@ def _against_dilute(crowd: dict, cases) -> dict | None:
     return out
 
 
-def run(out: Path, quick: bool = False, config: Config | None = None) -> Path:
+def run(out: Path, quick: bool = False, config: Config | None = None, medium: bool = False) -> Path:
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    config = config or (QUICK if quick else Config())
+    if quick and medium:
+        raise ValueError("E7: --quick and --medium are two run sizes: choose one")
+    config = config or (QUICK if quick else MEDIUM if medium else Config())
     clock = time.perf_counter()
     model = config.model
     if model is None:

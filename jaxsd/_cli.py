@@ -125,6 +125,11 @@ def _parser() -> argparse.ArgumentParser:
         "3 with --quick, 6 without; e.g. jaxsd run E2 --strata 23: 1058 runs per b)",
     )  # fmt: skip
     run.add_argument(
+        "--medium", action="store_true",
+        help="E7 only: the intermediate run, between --quick and the default (capture "
+        "statistics: 120 dilute trajectories over five ratios; about 1.5 h on 2 cores)",
+    )  # fmt: skip
+    run.add_argument(
         "--out", type=Path, default=Path("results"), help="output folder (default: results/)"
     )
     _add_cache_options(run)
@@ -204,6 +209,16 @@ def main(argv: list[str] | None = None) -> int:
             print(f"jaxsd run: E2 --strata must be >= 1; got {args.strata}", file=sys.stderr)
             return 2
         options["n"] = args.strata
+    if args.medium:  # E7's intermediate size; a one-line error elsewhere
+        if name != "E7":
+            print(f"jaxsd run: {name} has no --medium option (only E7 takes it)",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        if args.quick:
+            print("jaxsd run: E7 --quick and --medium are two run sizes: choose one",
+                  file=sys.stderr)  # fmt: skip
+            return 2
+        options["medium"] = True
     with _compilation_cache(None if args.no_cache else _cache_dir(args.cache_dir)):
         summary_path = module.run(out=args.out / name, quick=args.quick, **options)
     print(f"{name}: wrote {summary_path}")

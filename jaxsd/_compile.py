@@ -90,6 +90,23 @@ def _at_top_level() -> bool:
         return False
 
 
+def _over_evaluation() -> bool:
+    """True where every active trace is a transformation (``jax.grad``, ``jvp``, ``vmap``)
+    over plain evaluation, none of them staging a program (``jax.jit``): there values that
+    do not depend on the transformed inputs are computed eagerly, and can be kept."""
+    try:
+        from jax._src import core
+
+        trace = core.unsafe_get_current_trace()
+        while trace is not None and not isinstance(trace, core.EvalTrace):
+            if type(trace).__name__ not in ("JVPTrace", "LinearizeTrace", "BatchTrace"):
+                return False
+            trace = getattr(trace, "parent_trace", None)
+        return trace is not None
+    except (ImportError, AttributeError):  # another JAX: never
+        return False
+
+
 #: Seconds a first call may compile before :func:`jit` says so on stderr.
 COMPILE_NOTICE_AFTER = 2.0
 

@@ -25,7 +25,14 @@ from ._custom_types import (
 )
 from ._iterative import default_constraint
 from ._models import AbstractModel, StokesianDynamics, check_model
-from ._scene import Scene, check_box, check_scene_argument, check_size_ratios, surface_gap
+from ._scene import (
+    Scene,
+    _is_concrete,
+    check_box,
+    check_scene_argument,
+    check_size_ratios,
+    surface_gap,
+)
 
 __all__ = ["Velocities", "velocities", "mobile_min_gap"]
 
@@ -322,16 +329,20 @@ class _Prepared:
         return self.kernel(scene, self.cache, t, guess)
 
 
-def _bed_key(scene, *statics):
+def _bed_key(scene, *statics, transformed: bool = False):
     """A hashable key of the bed's values (fixed centres, radii, flow, prescribed motions,
-    the static fields) and ``statics`` (the model, the strategy, ...) for a concrete scene
-    outside every trace; None under a trace (a cached tracer would leak out of it), for a
-    traced bed, or where a static cannot be hashed (an array-valued option). The mobile
-    centres are not part of it: a bed's preparation does not read them."""
-    from ._scene import _is_concrete
+    the static fields) and ``statics`` (the model, the strategy, ...) for a concrete bed
+    outside every trace (``transformed``: also under ``jax.grad`` / ``jvp`` / ``vmap``
+    over evaluation, where a concrete bed's preparation is computed eagerly); None under
+    another trace (a cached tracer would leak out of it), for a traced bed, or where a
+    static cannot be hashed (an array-valued option). The mobile centres and loads are not
+    part of it: a bed's preparation does not read them."""
+    from ._compile import _over_evaluation
 
     leaves = (scene.fixed, scene.radius, scene.flow, scene.motions)
-    if not _at_top_level() or not _is_concrete(*leaves, *statics):
+    if not (_at_top_level() or (transformed and _over_evaluation())):
+        return None
+    if not _is_concrete(*leaves, *statics):
         return None
     arrays = [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(leaves)]
     key = (
@@ -383,14 +394,33 @@ _CACHES_SIZE = 4
 def prepared_cache(scene, model, constraint):
     """``constraint.prepare(scene, model)`` for a model and strategy already resolved and
     checked (``simulate``'s), by the compiled bed factorisation that ``velocities`` uses
-    too. For a concrete scene outside every trace the result is remembered by the bed's
-    values (the last :data:`_CACHES_SIZE` beds): a second ``simulate`` on one bed, or the
-    several programs of ``dividing_offset``, then skip the preparation (for
-    ``LocalSolve`` in a large bed, minutes). Under a trace it is computed there."""
-    key = _bed_key(scene, "trajectory", model, constraint)
+    too. For a concrete bed the result is remembered by the bed's values (the last
+    :data:`_CACHES_SIZE` beds): a second ``simulate`` on one bed, or the several programs
+    of ``dividing_offset``, then skip the preparation (for ``LocalSolve`` in a large bed,
+    minutes). That holds under ``jax.grad``, ``jax.jvp`` and ``jax.vmap`` of a run whose
+    starts, not its bed, are the inputs: the bed is prepared eagerly and the
+    differentiated program does not contain its preparation. Under ``jax.jit``, or for a
+    traced bed, it is computed in the caller's trace."""
+    key = _bed_key(scene, "trajectory", model, constraint, transformed=True)
     if key is None:
         return _prepare(scene, model, constraint)
-    return _remember(_CACHES, _CACHES_SIZE, key, lambda: _prepare(scene, model, constraint))
+    cache = _CACHES.get(key)
+    if cache is None:
+        with jax.ensure_compile_time_eval():
+            cache = _prepare(_bed_only(scene), model, constraint)
+        if not _is_concrete(cache):  # it read a traced input after all: not kept
+            return _prepare(scene, model, constraint)
+    return _remember(_CACHES, _CACHES_SIZE, key, lambda: cache)
+
+
+def _bed_only(scene):
+    """The scene with its mobile centres and loads (the inputs a caller's transformation
+    may trace; a bed's preparation reads neither) replaced by concrete zeros."""
+    return eqx.tree_at(
+        lambda s: (s.mobile, s.external_force, s.external_torque), scene,
+        tuple(np.zeros(np.shape(a)) for a in (scene.mobile, scene.external_force,
+                                               scene.external_torque)),
+    )  # fmt: skip
 
 
 _NON_FINITE = (

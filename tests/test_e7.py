@@ -3,6 +3,7 @@ figure (NumPy, first tier), and a miniature run of the whole experiment (second 
 
 import dataclasses
 import importlib.util
+import inspect
 import json
 import math
 
@@ -166,3 +167,33 @@ def test_e7_miniature_run(tmp_path):
     assert summary["crowd"] is None
     if importlib.util.find_spec("matplotlib"):
         assert (tmp_path / "e7_residence.png").exists()
+
+
+def test_cli_medium_reaches_e7_run_and_only_e7(monkeypatch, tmp_path, capsys):
+    """`jaxsd run E7 --medium` -> experiments.e7.run(medium=True), whose size is MEDIUM;
+    a one-line error for another experiment and beside --quick (no solve)."""
+    from jaxsd._cli import main
+
+    with pytest.raises(ValueError, match="choose one"):
+        e7.run(tmp_path, quick=True, medium=True)
+    calls = []
+
+    def run(out, quick=False, config=None, medium=False):
+        calls.append((quick, medium))
+        return tmp_path / "summary.json"
+
+    assert list(inspect.signature(run).parameters) == list(inspect.signature(e7.run).parameters)
+    monkeypatch.setattr(e7, "run", run)
+    assert main(["run", "E7", "--medium", "--out", str(tmp_path), "--no-cache"]) == 0
+    assert calls == [(False, True)]
+    assert main(["run", "E1", "--medium", "--out", str(tmp_path)]) == 2
+    assert main(["run", "E7", "--medium", "--quick", "--out", str(tmp_path)]) == 2
+    err = capsys.readouterr().err.strip().splitlines()
+    assert err[-2:] == [
+        "jaxsd run: E1 has no --medium option (only E7 takes it)",
+        "jaxsd run: E7 --quick and --medium are two run sizes: choose one",
+    ]
+    assert calls == [(False, True)]
+    # the medium size sits between the quick run and the default
+    assert e7.QUICK.starts < e7.MEDIUM.starts < e7.Config().starts
+    assert e7.MEDIUM.n == e7.QUICK.n and len(e7.MEDIUM.radius_ratios) == 5

@@ -126,3 +126,28 @@ def test_a_bed_prepared_for_another_strategy_is_not_used():
     assert _dynamics._bed_cache(scene, other, bed) != "for RPY, direct"
     assert not _dynamics._same(jaxsd.StokesianDynamics(level="F"), jaxsd.StokesianDynamics())
     assert _dynamics._same(jaxsd.StokesianDynamics(level="F"), jaxsd.StokesianDynamics("F"))
+
+
+@pytest.mark.tier2  # three gradient compilations: ~30-70 s on 2 cores
+def test_a_gradient_with_respect_to_the_start_prepares_the_bed_eagerly():
+    """Under jax.grad (or vmap) of a run whose start, not its bed, is the input, the
+    concrete bed is prepared outside the differentiated program and kept; the gradient
+    is the one with the preparation traced inside a jit."""
+    _velocities._CACHES.clear()
+
+    def end_y(d, bed=BED):
+        scene = jaxsd.Scene(mobile=jnp.array([[-3.0, 0.5, 0.0]]) + d * jnp.array([0, 1, 0]),
+                            fixed=jnp.asarray(bed))  # fmt: skip
+        return jaxsd.simulate(scene, t1=0.5, model=MODEL, planar=True).position[-1, 0, 1]
+
+    eager = jax.grad(end_y)(0.25)
+    assert len(_velocities._CACHES) == 1
+    (cache,) = _velocities._CACHES.values()
+    assert _velocities._is_concrete(cache)
+    ends = jax.vmap(end_y)(jnp.array([0.25, 0.5]))  # the same bed under vmap: kept
+    assert len(_velocities._CACHES) == 1
+    # inside jax.jit the bed is traced: prepared in the program, nothing kept
+    inside = jax.jit(jax.grad(lambda d: end_y(d, jnp.asarray(BED) + 0.0)))(0.25)
+    assert len(_velocities._CACHES) == 1
+    np.testing.assert_allclose(float(eager), float(inside), rtol=1e-12)
+    np.testing.assert_allclose(float(ends[0]), float(end_y(0.25)), rtol=1e-12)
