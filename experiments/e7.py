@@ -44,8 +44,8 @@ The default run is the size the issue asks for (>= 10^3 dilute trajectories, 20 
 takes CPU-days on a 2-core machine (experiments/README.md, E7, for the measured cost);
 ``--quick`` is a small bed, two ratios, two starts each, two cells, a second
 (polydisperse, p = 0.2) bed with its network model only, and a crowd of 8; ``--medium``
-(:data:`MEDIUM`) the same bed with 120 dilute trajectories over five ratios, SD runs in the
-polydisperse bed and a crowd of 16. :class:`Config` sizes any run in between
+(:data:`MEDIUM`) the same bed with 120 dilute trajectories over five ratios and a crowd
+of 16. :class:`Config` sizes any run in between
 (``run(out, config=Config(...))``).
 """
 
@@ -144,11 +144,12 @@ QUICK = Config(n=16, lubrication_range=2.5, radius_ratios=(0.3, 0.6), starts=2, 
                network_particles=4000, second_bed_starts=0, crowd=8,
                crowd_transits=1.25)  # fmt: skip
 #: ``jaxsd run E7 --medium``: the quick run's bed with capture statistics (five ratios, 24
-#: trajectories each, three cells), SD runs in the polydisperse bed, a crowd of 16; about
-#: an hour and a half on 2 cores (experiments/README.md, E7).
-MEDIUM = dataclasses.replace(QUICK, radius_ratios=(0.15, 0.3, 0.45, 0.6, 0.8), starts=24,
-                             cells=3, network_particles=20_000, second_bed_ratios=(0.3, 0.6),
-                             second_bed_starts=8, crowd=16, crowd_transits=2.0)  # fmt: skip
+#: trajectories each, three cells) and a crowd of 16; the polydisperse bed, as in the quick
+#: run, without SD runs (its box of 16 spheres holds no lubrication range the model allows:
+#: at most 2.23 against the minimum 2.353); about an hour on 2 cores (experiments/README.md).
+MEDIUM = dataclasses.replace(QUICK, radius_ratios=(0.15, 0.3, 0.45, 0.6, 0.75), starts=24,
+                             cells=3, network_particles=20_000, second_bed_starts=0, crowd=16,
+                             crowd_transits=1.25)  # fmt: skip
 
 
 def bed_radii(n: int, polydispersity: float, seed: int = 0) -> np.ndarray:
@@ -191,7 +192,11 @@ def start_points(bed: Scene, a_p: float, count: int, rng, *, apart: bool = False
             out.append(p)
             if len(out) == count:
                 return np.array(out)
-    raise ValueError(f"no free starting points for a sphere of radius {a_p:g} in this bed")
+    raise NoFreeStart(f"no free starting points for a sphere of radius {a_p:g} in this bed")
+
+
+class NoFreeStart(ValueError):
+    """No point of the cell lets a sphere of the radius clear the bed (:func:`start_points`)."""
 
 
 def sd_runs(bed: Scene, net: pn.PoreNetwork, a_p: float, config: Config, model, rng):
@@ -285,6 +290,30 @@ def rule_check(net: pn.PoreNetwork, passages, streamlines=None) -> dict:
                    else pn.streamline_agreement(net, passages, streamlines)))  # fmt: skip
 
 
+def fitted_model(model, bed: Scene, a_p: float):
+    """``model`` with its lubrication range shortened, to two decimals, to the most that
+    the bed's periodic box holds (``jaxsd``'s box check: the shortest side at least the
+    range times the sum of the two largest radii, mobile spheres of radius ``a_p``
+    included): a polydisperse bed's larger spheres need a shorter range than the
+    monodisperse bed of the same box. The model itself where it fits."""
+    if not getattr(model, "lubrication", False) or bed.box is None:
+        return model
+    radius = np.sort(np.concatenate([np.asarray(bed.fixed_radius), [a_p]]))[::-1]
+    most = min(bed.box) / (radius[0] + radius[1])
+    if model.lubrication_range <= most:
+        return model
+    fitted = math.floor(most * 100.0) / 100.0
+    try:
+        shorter = dataclasses.replace(model, lubrication_range=fitted)
+    except ValueError as error:  # below the model's shortest range
+        raise ValueError(f"E7: no lubrication range fits this bed's box for SD runs (at most "
+                         f"{most:.4g}): {error}; use a larger bed (n), a smaller "
+                         f"polydispersity, or no SD runs in it") from error  # fmt: skip
+    print(f"E7: lubrication range {model.lubrication_range:g} -> {fitted:g} for this bed "
+          f"(its box holds at most {most:.4g})")  # fmt: skip
+    return shorter
+
+
 def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
               starts: int | None = None) -> dict:  # fmt: skip
     """One bed: its network and fluxes, the dilute SD runs of every ratio, the junction
@@ -294,6 +323,7 @@ def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
     if starts is not None:
         config = dataclasses.replace(config, starts=starts)
     bed = make_bed(config, polydispersity)
+    model = fitted_model(model, bed, max(ratios) if config.starts else 0.0)
     net = pn.pore_network(bed)
     flux_clock = time.perf_counter()
     raw = pn.bed_flux(net, bed, model=config.flux_model, strata=config.flux_strata)
@@ -312,8 +342,13 @@ def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
     for ratio in ratios:
         a_p = float(ratio)  # bed radius 1
         rows, paths, passages, blocked, wall = [], [], [], [], 0.0
+        placeable = True
         if config.starts:
-            rows, paths, passages, blocked, wall = sd_runs(bed, net, a_p, config, model, rng)
+            try:
+                rows, paths, passages, blocked, wall = sd_runs(bed, net, a_p, config, model, rng)
+            except NoFreeStart as error:  # the case keeps its network model, without SD runs
+                placeable = False
+                print(f"E7: {label}a_p/a_bed = {ratio:g}: {error}; no SD runs")
         captured = [r["depth"] if r.get("strained") else np.nan for r in rows]
         held = sum(r["held"] for r in rows)
         passed = sum(r["passed"] for r in rows)
@@ -343,7 +378,8 @@ def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
         fits = exited & (seeds.clearance > a_p)
         waits = _waits(passages)
         cases.append(dict(
-            radius_ratio=ratio, trajectories=len(rows), passed=passed, held=held,
+            radius_ratio=ratio, placeable=placeable, trajectories=len(rows), passed=passed,
+            held=held,
             strained=strained, capture_probability=p, capture_probability_stderr=se,
             capture_profile_sd=pn.capture_profile(captured, config.cells).tolist(),
             network=network, network_largest_outflow=largest,
@@ -367,7 +403,8 @@ def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
     return dict(
         bed=dict(n=config.n, phi=config.phi, seed=config.seed, box=list(bed.box),
                  polydispersity=polydispersity, radius_min=float(radius.min()),
-                 radius_max=float(radius.max())),
+                 radius_max=float(radius.max()),
+                 lubrication_range=getattr(model, "lubrication_range", None)),
         network=dict(pores=net.n_pores, throats=net.n_throats,
                      throat_radius_quantiles=dict(zip(("0", "10", "25", "50", "75", "90", "100"),
                          np.quantile(net.throat_radius, [0, .1, .25, .5, .75, .9, 1]).tolist(),
@@ -540,6 +577,10 @@ def run(out: Path, quick: bool = False, config: Config | None = None, medium: bo
         model = (StokesianDynamics() if config.lubrication_range is None
                  else StokesianDynamics(lubrication_range=config.lubrication_range))  # fmt: skip
     rng = np.random.default_rng(config.seed)
+    if config.second_bed is not None and config.second_bed_starts != 0:
+        # before any run: a second bed whose box holds no lubrication range fails here
+        fitted_model(model, make_bed(config, config.second_bed),
+                     max(config.second_bed_ratios or config.radius_ratios))  # fmt: skip
     first = bed_study(config, config.polydispersity, config.radius_ratios, model, rng)
     net, cases = first["_net"], first["cases"]
     second = None

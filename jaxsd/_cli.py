@@ -127,7 +127,7 @@ def _parser() -> argparse.ArgumentParser:
     run.add_argument(
         "--medium", action="store_true",
         help="E7 only: the intermediate run, between --quick and the default (capture "
-        "statistics: 120 dilute trajectories over five ratios; about 1.5 h on 2 cores)",
+        "statistics: 120 dilute trajectories over five ratios; about an hour on 2 cores)",
     )  # fmt: skip
     run.add_argument(
         "--out", type=Path, default=Path("results"), help="output folder (default: results/)"

@@ -329,14 +329,30 @@ class _Prepared:
         return self.kernel(scene, self.cache, t, guess)
 
 
-def _bed_key(scene, *statics, transformed: bool = False):
+def _value_key(obj):
+    """``obj`` where it hashes, else its tree structure and its leaves by value (the bytes
+    of its arrays): a model or strategy with array-valued options, e.g. a contact model."""
+    try:
+        hash(obj)
+        return obj
+    except TypeError:
+        leaves, tree = jax.tree_util.tree_flatten(obj)
+        return tree, tuple(
+            (np.shape(x), np.asarray(x).dtype.str, np.asarray(x).tobytes())
+            if hasattr(x, "shape") else x
+            for x in leaves
+        )  # fmt: skip
+
+
+def _bed_key(scene, *statics, transformed: bool = False, by_value: bool = False):
     """A hashable key of the bed's values (fixed centres, radii, flow, prescribed motions,
     the static fields) and ``statics`` (the model, the strategy, ...) for a concrete bed
     outside every trace (``transformed``: also under ``jax.grad`` / ``jvp`` / ``vmap``
     over evaluation, where a concrete bed's preparation is computed eagerly); None under
     another trace (a cached tracer would leak out of it), for a traced bed, or where a
-    static cannot be hashed (an array-valued option). The mobile centres and loads are not
-    part of it: a bed's preparation does not read them."""
+    static cannot be hashed (an array-valued option; ``by_value``: those are keyed by their
+    values, :func:`_value_key`). The mobile centres and loads are not part of it: a bed's
+    preparation does not read them."""
     from ._compile import _over_evaluation
 
     leaves = (scene.fixed, scene.radius, scene.flow, scene.motions)
@@ -345,6 +361,8 @@ def _bed_key(scene, *statics, transformed: bool = False):
     if not _is_concrete(*leaves, *statics):
         return None
     arrays = [np.asarray(leaf) for leaf in jax.tree_util.tree_leaves(leaves)]
+    if by_value:
+        statics = tuple(_value_key(x) for x in statics)
     key = (
         *statics, scene.uniform_radius, scene.n_mobile, scene.box,
         scene.ewald_radius, scene.ewald_tolerance,
@@ -401,14 +419,20 @@ def prepared_cache(scene, model, constraint):
     starts, not its bed, are the inputs: the bed is prepared eagerly and the
     differentiated program does not contain its preparation. Under ``jax.jit``, or for a
     traced bed, it is computed in the caller's trace."""
-    key = _bed_key(scene, "trajectory", model, constraint, transformed=True)
+    from ._contact import WithContact
+
+    while isinstance(constraint, WithContact):  # a contact model does not enter the bed's
+        constraint = constraint.inner  # preparation (WithContact.prepare is the inner one's)
+    key = _bed_key(scene, "trajectory", model, constraint, transformed=True, by_value=True)
     if key is None:
         return _prepare(scene, model, constraint)
     cache = _CACHES.get(key)
     if cache is None:
-        with jax.ensure_compile_time_eval():
-            cache = _prepare(_bed_only(scene), model, constraint)
-        if not _is_concrete(cache):  # it read a traced input after all: not kept
+        # Under grad / jvp / vmap a call whose inputs are all concrete is evaluated as is
+        # (no tangent, no batch axis): with the mobile centres and loads, the inputs those
+        # transformations trace, replaced by concrete zeros, the preparation is concrete.
+        cache = _prepare(_bed_only(scene), model, constraint)
+        if not _is_concrete(cache):  # it was traced after all: computed there, not kept
             return _prepare(scene, model, constraint)
     return _remember(_CACHES, _CACHES_SIZE, key, lambda: cache)
 

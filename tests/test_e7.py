@@ -29,7 +29,7 @@ def test_start_points_clear_the_bed(bed):
     assert points.shape == (50, 3)
     assert np.all(np.linalg.norm(d, axis=-1) > 1.0 + 0.4 + e7.START_CLEARANCE)
     assert np.all((points >= 0) & (points < np.asarray(bed.box)))
-    with pytest.raises(ValueError, match="no free starting points"):
+    with pytest.raises(e7.NoFreeStart, match="no free starting points"):
         e7.start_points(bed, 3.0, 1, rng)
 
 
@@ -197,3 +197,25 @@ def test_cli_medium_reaches_e7_run_and_only_e7(monkeypatch, tmp_path, capsys):
     # the medium size sits between the quick run and the default
     assert e7.QUICK.starts < e7.MEDIUM.starts < e7.Config().starts
     assert e7.MEDIUM.n == e7.QUICK.n and len(e7.MEDIUM.radius_ratios) == 5
+
+
+def test_fitted_model_shortens_the_lubrication_range_to_the_box():
+    """A polydisperse bed's largest spheres need a shorter range than the monodisperse bed
+    of the same box; the fitted range passes jaxsd's box check, and a box that holds no
+    allowed range is refused with a reason (before any run)."""
+    from jaxsd._scene import check_box
+
+    model = jaxsd.StokesianDynamics(lubrication_range=2.5)
+    assert e7.fitted_model(model, e7.make_bed(e7.QUICK), 0.6) is model
+    with pytest.raises(ValueError, match="no lubrication range fits"):
+        e7.fitted_model(model, e7.make_bed(e7.QUICK, 0.2), 0.6)
+    config = dataclasses.replace(e7.QUICK, n=64)
+    bed = e7.make_bed(config, 0.2)
+    fitted = e7.fitted_model(jaxsd.StokesianDynamics(), bed, 0.6)  # the default range 4
+    assert 2.353 < fitted.lubrication_range < 4.0
+    radius = np.concatenate([[0.6], np.asarray(bed.fixed_radius)])
+    start = e7.start_points(bed, 0.6, 1, np.random.default_rng(0))
+    scene = jaxsd.Scene(start, bed.fixed, radius=radius, box=bed.box)
+    check_box(scene, fitted, "test")  # fits
+    with pytest.raises(ValueError, match="too small for the lubrication range"):
+        check_box(scene, jaxsd.StokesianDynamics(), "test")

@@ -98,6 +98,10 @@ def test_trajectories_on_one_bed_share_its_preparation(monkeypatch):
     run([[-3.0, 1.0, 0.0]])
     again = run([[-4.0, 0.5, 0.0]])
     assert len(preparations) == 1 and len(_velocities._CACHES) == 1
+    # a contact model (array-valued) does not enter the preparation: the same one serves
+    jaxsd.simulate(_scene([[-4.0, 0.5, 0.0]]), t1=0.5, model=MODEL,
+                   contact=jaxsd.Repulsion(1.0, 1e-3))  # fmt: skip
+    assert len(preparations) == 1 and len(_velocities._CACHES) == 1
     _velocities._CACHES.clear()
     fresh = run([[-4.0, 0.5, 0.0]])
     assert len(preparations) == 2
