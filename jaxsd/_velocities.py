@@ -314,7 +314,7 @@ _KERNELS_SIZE = 16
 
 
 def _kernel(model, constraint, options) -> _Kernel:
-    key = (model, constraint, tuple(sorted(options.items())))
+    key = (_value_key(model), _value_key(constraint), tuple(sorted(options.items())))
     return _remember(_KERNELS, _KERNELS_SIZE, key, lambda: _Kernel(model, constraint, options))
 
 
@@ -391,9 +391,9 @@ def _remember(store: collections.OrderedDict, size: int, key, make):
 def _prepared_bed(scene, model, constraint, contact=None):
     """The :class:`_Prepared` bed of a concrete scene, from the cache when the same bed,
     model, constraint and contact model were prepared before (the bed's checks ran then);
-    ``_UNCACHED`` for a traced scene or strategies that cannot be hashed (array-valued
-    options)."""
-    key = _bed_key(scene, model, constraint, contact)
+    ``_UNCACHED`` for a traced scene (array-valued options, such as a contact model's,
+    are keyed by their values)."""
+    key = _bed_key(scene, model, constraint, contact, by_value=True)
     if key is None:
         return _UNCACHED
 

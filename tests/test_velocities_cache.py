@@ -155,3 +155,19 @@ def test_a_gradient_with_respect_to_the_start_prepares_the_bed_eagerly():
     assert len(_velocities._CACHES) == 1
     np.testing.assert_allclose(float(eager), float(inside), rtol=1e-12)
     np.testing.assert_allclose(float(ends[0]), float(end_y(0.25)), rtol=1e-12)
+
+
+def test_a_contact_model_is_keyed_by_its_values():
+    """velocities with a contact model (array-valued) prepares the bed once and compiles
+    one solve per contact value; another value is another solve, with its own numbers."""
+    _velocities._PREPARED.clear()
+    _velocities._KERNELS.clear()
+    scene = _scene([[-2.05, 0.0, 0.0]])  # gap 0.05 from the bed sphere at the origin
+    soft = jaxsd.velocities(scene, model=MODEL, contact=jaxsd.Repulsion(1.0, 0.1))
+    again = jaxsd.velocities(_scene([[-2.05, 0.0, 0.0]]), model=MODEL,
+                             contact=jaxsd.Repulsion(1.0, 0.1))  # fmt: skip
+    assert len(_velocities._PREPARED) == 1 and len(_velocities._KERNELS) == 1
+    stiff = jaxsd.velocities(scene, model=MODEL, contact=jaxsd.Repulsion(50.0, 0.1))
+    assert len(_velocities._PREPARED) == 2 and len(_velocities._KERNELS) == 2
+    np.testing.assert_array_equal(np.asarray(soft.velocity), np.asarray(again.velocity))
+    assert not np.allclose(np.asarray(soft.velocity), np.asarray(stiff.velocity))
