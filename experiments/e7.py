@@ -314,6 +314,12 @@ def fitted_model(model, bed: Scene, a_p: float):
     return shorter
 
 
+def sd_model(model, bed: Scene, ratios, starts: int):
+    """The model of a bed's SD runs (:func:`fitted_model` to the largest ratio); ``model``
+    itself where the bed has no SD runs (``starts`` 0: none is used)."""
+    return fitted_model(model, bed, max(ratios)) if starts else model
+
+
 def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
               starts: int | None = None) -> dict:  # fmt: skip
     """One bed: its network and fluxes, the dilute SD runs of every ratio, the junction
@@ -323,7 +329,7 @@ def bed_study(config: Config, polydispersity: float, ratios, model, rng, *,
     if starts is not None:
         config = dataclasses.replace(config, starts=starts)
     bed = make_bed(config, polydispersity)
-    model = fitted_model(model, bed, max(ratios) if config.starts else 0.0)
+    model = sd_model(model, bed, ratios, config.starts)
     net = pn.pore_network(bed)
     flux_clock = time.perf_counter()
     raw = pn.bed_flux(net, bed, model=config.flux_model, strata=config.flux_strata)
@@ -577,12 +583,17 @@ def run(out: Path, quick: bool = False, config: Config | None = None, medium: bo
         model = (StokesianDynamics() if config.lubrication_range is None
                  else StokesianDynamics(lubrication_range=config.lubrication_range))  # fmt: skip
     rng = np.random.default_rng(config.seed)
-    if config.second_bed is not None and config.second_bed_starts != 0:
+    if config.second_bed is not None:
         # before any run: a second bed whose box holds no lubrication range fails here
-        fitted_model(model, make_bed(config, config.second_bed),
-                     max(config.second_bed_ratios or config.radius_ratios))  # fmt: skip
+        starts = config.starts if config.second_bed_starts is None else config.second_bed_starts
+        sd_model(model, make_bed(config, config.second_bed),
+                 config.second_bed_ratios or config.radius_ratios, starts)  # fmt: skip
     first = bed_study(config, config.polydispersity, config.radius_ratios, model, rng)
     net, cases = first["_net"], first["cases"]
+    # what is done so far, kept if a later part fails (replaced by summary.json at the end)
+    partial = out / "summary.partial.json"
+    partial.write_text(json.dumps({k: v for k, v in first.items() if not k.startswith("_")},
+                                  indent=2))  # fmt: skip
     second = None
     if config.second_bed is not None:
         ratios = config.second_bed_ratios or config.radius_ratios
@@ -628,6 +639,7 @@ def run(out: Path, quick: bool = False, config: Config | None = None, medium: bo
     )  # fmt: skip
     path = out / "summary.json"
     path.write_text(json.dumps(summary, indent=2))
+    partial.unlink(missing_ok=True)
     _figure(out, summary, config)
     residence_figure(out, summary)
     return path

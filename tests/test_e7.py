@@ -154,6 +154,7 @@ def test_e7_miniature_run(tmp_path):
     # the balanced flux conserves volume in every pore
     np.testing.assert_allclose(nw.flux_imbalance(back), 0.0, atol=1e-8)
     assert (tmp_path / "trajectories.npz").exists()
+    assert not (tmp_path / "summary.partial.json").exists()  # replaced by summary.json
     # the bed is polydisperse (bed_radii); the second bed (less so) has the same box, its
     # network and network model, and no SD runs
     assert summary["bed"]["polydispersity"] == 0.2 and summary["bed"]["radius_max"] > 1.05
@@ -209,6 +210,8 @@ def test_fitted_model_shortens_the_lubrication_range_to_the_box():
     assert e7.fitted_model(model, e7.make_bed(e7.QUICK), 0.6) is model
     with pytest.raises(ValueError, match="no lubrication range fits"):
         e7.fitted_model(model, e7.make_bed(e7.QUICK, 0.2), 0.6)
+    # a bed without SD runs uses no model: nothing to fit, nothing refused
+    assert e7.sd_model(model, e7.make_bed(e7.QUICK, 0.2), (0.3, 0.6), 0) is model
     config = dataclasses.replace(e7.QUICK, n=64)
     bed = e7.make_bed(config, 0.2)
     fitted = e7.fitted_model(jaxsd.StokesianDynamics(), bed, 0.6)  # the default range 4
