@@ -664,7 +664,11 @@ def _figure(out: Path, summary: dict, config: Config) -> None:
     ratios = [c["radius_ratio"] for c in cases]
     ax0.errorbar(ratios, [c["capture_probability"] for c in cases],
                  [c["capture_probability_stderr"] for c in cases], fmt="ko-", capsize=3,
-                 label=f"SD, {config.cells} cells")  # fmt: skip
+                 label=f"SD strained, {config.cells} cells")  # fmt: skip
+    # held: strained, or slower than the Trapped speed at a throat wider than the sphere
+    held = [_binomial(c["held"], c["trajectories"]) for c in cases]
+    ax0.errorbar(ratios, [h[0] for h in held], [h[1] for h in held], fmt="o-", color="0.55",
+                 capsize=3, label="SD held (strained or slowed)")  # fmt: skip
     for name, style in (("flux", "s--"), ("streamline", "^:"), ("measured", "d-.")):
         ax0.plot(ratios, [c["network"][name]["captured"] for c in cases], style,
                  label=f"network, {name} rule")  # fmt: skip
