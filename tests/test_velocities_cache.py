@@ -86,25 +86,51 @@ def test_the_same_bed_objects_skip_the_bed_key():
     np.testing.assert_array_equal(np.asarray(other.velocity), np.asarray(fresh.velocity))
 
 
-def test_trajectories_on_one_bed_share_its_preparation(monkeypatch):
-    """simulate prepares a concrete bed once (``_velocities._CACHES``, by the bed's values):
-    a second run from another start reuses it, with the numbers of a fresh preparation;
-    a traced run stores nothing."""
+class _Reached(Exception):
+    pass
+
+
+def test_simulate_prepares_a_bed_once(monkeypatch):
+    """simulate prepares a concrete bed once (``_velocities._CACHES``, by the bed's values,
+    without the contact model): a second run from another start, and a run with a contact
+    model, get the same preparation; another bed gets its own. (The trajectory program is
+    replaced by a recorder: nothing but the preparation compiles.)"""
+    from jaxsd import _dynamics
+
     preparations, prepare = [], _velocities._prepare
     monkeypatch.setattr(_velocities, "_prepare",
                         lambda *args: preparations.append(1) or prepare(*args))  # fmt: skip
+    given = []
+
+    def recorder(scene, cache, *args):
+        given.append(cache)
+        raise _Reached
+
+    monkeypatch.setattr(_dynamics, "_run", recorder)
+    _velocities._CACHES.clear()
+    for start, contact in (([[-3.0, 1.0, 0.0]], None), ([[-4.0, 0.5, 0.0]], None),
+                           ([[-4.0, 0.5, 0.0]], jaxsd.Repulsion(1.0, 1e-3))):  # fmt: skip
+        with pytest.raises(_Reached):
+            jaxsd.simulate(_scene(start), t1=0.5, model=MODEL, contact=contact)
+    assert len(preparations) == 1 and len(_velocities._CACHES) == 1
+    assert given[1] is given[0] and given[2] is given[0]
+    other = jaxsd.Scene(mobile=[[-3.0, 1.0, 0.0]], fixed=BED + [[0.0, 0.0, 0.5]])
+    with pytest.raises(_Reached):
+        jaxsd.simulate(other, t1=0.5, model=MODEL)
+    assert len(preparations) == 2 and len(_velocities._CACHES) == 2
+
+
+@pytest.mark.tier2  # three trajectory compilations (~70 s cold at the suite's -O0)
+def test_trajectories_on_one_bed_share_its_preparation():
+    """The remembered preparation gives the numbers of a fresh one, bit for bit; a run
+    under jax.jit (the bed traced) stores nothing and agrees."""
     _velocities._CACHES.clear()
     run = lambda start: jaxsd.simulate(_scene(start), t1=0.5, model=MODEL)  # noqa: E731
     run([[-3.0, 1.0, 0.0]])
     again = run([[-4.0, 0.5, 0.0]])
-    assert len(preparations) == 1 and len(_velocities._CACHES) == 1
-    # a contact model (array-valued) does not enter the preparation: the same one serves
-    jaxsd.simulate(_scene([[-4.0, 0.5, 0.0]]), t1=0.5, model=MODEL,
-                   contact=jaxsd.Repulsion(1.0, 1e-3))  # fmt: skip
-    assert len(preparations) == 1 and len(_velocities._CACHES) == 1
+    assert len(_velocities._CACHES) == 1
     _velocities._CACHES.clear()
     fresh = run([[-4.0, 0.5, 0.0]])
-    assert len(preparations) == 2
     np.testing.assert_array_equal(np.asarray(again.position), np.asarray(fresh.position))
     _velocities._CACHES.clear()
     traced = jax.jit(lambda x: jaxsd.simulate(_scene(x), t1=0.5, model=MODEL).position)
