@@ -120,10 +120,10 @@ def test_simulate_prepares_a_bed_once(monkeypatch):
     assert len(preparations) == 2 and len(_velocities._CACHES) == 2
 
 
-@pytest.mark.tier2  # three trajectory compilations (~70 s cold at the suite's -O0)
+@pytest.mark.tier2  # a trajectory compilation (~25 s cold at the suite's -O0)
 def test_trajectories_on_one_bed_share_its_preparation():
-    """The remembered preparation gives the numbers of a fresh one, bit for bit; a run
-    under jax.jit (the bed traced) stores nothing and agrees."""
+    """The remembered preparation gives the numbers of a fresh one, bit for bit (that
+    jax.jit keeps nothing: the gradient test below)."""
     _velocities._CACHES.clear()
     run = lambda start: jaxsd.simulate(_scene(start), t1=0.5, model=MODEL)  # noqa: E731
     run([[-3.0, 1.0, 0.0]])
@@ -132,12 +132,6 @@ def test_trajectories_on_one_bed_share_its_preparation():
     _velocities._CACHES.clear()
     fresh = run([[-4.0, 0.5, 0.0]])
     np.testing.assert_array_equal(np.asarray(again.position), np.asarray(fresh.position))
-    _velocities._CACHES.clear()
-    traced = jax.jit(lambda x: jaxsd.simulate(_scene(x), t1=0.5, model=MODEL).position)
-    # (a traced scene is integrated in 3-D, a concrete planar one in the plane: z ~ 1e-18)
-    np.testing.assert_allclose(np.asarray(traced(jnp.array([[-4.0, 0.5, 0.0]]))),
-                               np.asarray(fresh.position), rtol=1e-12, atol=1e-15)  # fmt: skip
-    assert len(_velocities._CACHES) == 0
 
 
 def test_a_bed_prepared_for_another_strategy_is_not_used():
