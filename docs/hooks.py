@@ -6,7 +6,9 @@
   (``benchmarks/README.md`` and its figures), the two-sphere table's accuracy
   (``jaxsd/data/README.md``) and the changelog. It runs before mkdocs-jupyter's own
   ``on_files`` (higher priority), so that the notebooks become notebook pages.
-* ``on_page_markdown``: writes the ``--help`` of every ``jaxsd`` command into the command
+* ``on_page_markdown``: rewrites the links of those pages into ``docs/`` (written for a reader
+  of the repository, ``../docs/figures/x.png`` from ``experiments/README.md``) to the site's
+  paths, and writes the ``--help`` of every ``jaxsd`` command into the command
   line page, in place of the marker ``<!-- jaxsd-cli-help -->``, so the site shows the
   options of the installed code.
 """
@@ -76,7 +78,18 @@ def _cli_help() -> str:
             os.environ["COLUMNS"] = previous
 
 
+def _docs_links(markdown: str, site_path: str, source: str) -> str:
+    """Links from ``source`` (a repository path) into ``docs/``, as seen from ``site_path``."""
+    to_docs = os.path.relpath("docs", os.path.dirname(source) or ".")
+    to_site_root = os.path.relpath(".", os.path.dirname(site_path) or ".")
+    prefix = "" if to_site_root == "." else to_site_root + "/"
+    return markdown.replace(f"]({to_docs}/", f"]({prefix}")
+
+
 def on_page_markdown(markdown, page, config, files):
     if CLI_MARKER in markdown:
         return markdown.replace(CLI_MARKER, _cli_help())
+    site_path = page.file.src_uri
+    if site_path in PAGES:
+        return _docs_links(markdown, site_path, PAGES[site_path])
     return markdown
