@@ -58,6 +58,7 @@ import time
 from pathlib import Path
 
 import jax
+import jax.numpy as jnp
 import numpy as np
 
 from experiments import command_line, pyplot
@@ -73,6 +74,7 @@ from jaxsd import (
     simulate_batch,
 )
 from jaxsd import network as pn
+from jaxsd._progress import Progress
 from jaxsd.plot import trajectory_path
 
 #: Contact model of E6's transit: keeps a sphere off the bed spheres it is pressed against.
@@ -214,11 +216,8 @@ def sd_runs(bed: Scene, net: pn.PoreNetwork, a_p: float, config: Config, model, 
     plane = float(starts[:, 0].max()) + config.cells * length
     stops = (CrossPlane(plane), Trapped(config.trapped_speed, config.trapped_duration))
     clock = time.perf_counter()
-    # blocked: the run itself, not only its dispatch, inside the clock
-    batch = jax.block_until_ready(
-        simulate_batch(scene, starts[:, None, :], t1=t1, ts=ts, model=model, stop=stops,
-                       contact=CONTACT, max_steps=config.max_steps)
-    )  # fmt: skip
+    batch = _batches(scene, starts, f"E7 a_p/a_bed = {a_p:g}", t1=t1, ts=ts, model=model,
+                     stop=stops, contact=CONTACT, max_steps=config.max_steps)  # fmt: skip
     wall = time.perf_counter() - clock
     rows, paths, passages, blocked = [], [], [], []
     for b in range(config.starts):
@@ -245,6 +244,34 @@ def sd_runs(bed: Scene, net: pn.PoreNetwork, a_p: float, config: Config, model, 
         paths.append(np.column_stack([times, position]))
         passages.append(visits)
     return rows, paths, passages, blocked, wall
+
+
+#: Starts per call of :func:`_batches`: the group a CPU batch runs at once anyway
+#: (``simulate_batch(batch_size="auto")``), so the groups cost what one call of the whole
+#: batch costs, and a progress line can follow them.
+GROUP = 4
+
+
+def _batches(scene: Scene, starts: np.ndarray, description: str, **options):
+    """``simulate_batch`` of one sphere from each of ``starts`` in groups of :data:`GROUP`,
+    with a progress line (standard error; a widget in notebooks). The last group is padded
+    with copies of its last start (one compiled program for every group) and the copies
+    dropped; fewer starts than a group are one group. Each group is blocked on inside the
+    loop: the wall time is the runs'."""
+    count = len(starts)
+    size = min(GROUP, count)
+    padded = np.concatenate([starts, np.repeat(starts[-1:], -count % size, axis=0)])
+    progress = Progress(count, description)
+    groups = []
+    for first in range(0, len(padded), size):
+        group = padded[first : first + size, None, :]
+        groups.append(jax.block_until_ready(simulate_batch(scene, group, **options)))
+        progress.update(size)
+    # leaves without a batch axis (0-d: shared by the batch) are the same in every group
+    return jax.tree.map(
+        lambda *leaves: jnp.concatenate(leaves)[:count] if jnp.ndim(leaves[0]) else leaves[0],
+        *groups,
+    )
 
 
 def _index(tree, b):

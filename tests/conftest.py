@@ -78,7 +78,6 @@ TIER2 = {
         "test_evaluate_near_contact_and_blend",
     },
     "test_analysis.py": {"test_two_sphere_waiting_time_sweep", "test_converges_with_rtol"},
-    "test_dynamics.py": {"test_gradient_of_an_end_point_matches_finite_differences"},
     "test_e5.py": {
         "test_relaunch_criterion_no_passer_and_pulled_out",
         "test_push_lead_rule_on_free_translation",

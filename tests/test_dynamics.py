@@ -228,19 +228,3 @@ def test_gluing_forces_trajectory_agrees_and_warm_starts(moving_bed):
     # The ODE state carries the gluing impulse: its time derivative is the gluing force.
     rate = glued.solution.derivative(3.0)["impulse"]
     np.testing.assert_allclose(rate, glued.gluing_force[3], atol=1e-3 * 6 * np.pi)
-
-
-def test_gradient_of_an_end_point_matches_finite_differences():
-    def end_y(d):
-        scene = eqx.tree_at(lambda s: s.mobile, TWO_SPHERES, jnp.array([[-5.0, 0.0, 0.0]]) +
-                            jnp.array([0.0, 1.0, 0.0]) * d)  # fmt: skip
-        return simulate(scene, t1=10.0, **RPY, rtol=1e-10, atol=1e-12,
-                        planar=True).position[-1, 0, 1]  # fmt: skip
-
-    # One compilation gives both: the derivative, and (its primal) the plain run's end point
-    # for the central difference, with the same steps as a plain run.
-    value_and_grad = jax.jit(jax.value_and_grad(end_y))
-    d, h = 1.5, 1e-5
-    grad = value_and_grad(d)[1]
-    fd = (value_and_grad(d + h)[0] - value_and_grad(d - h)[0]) / (2 * h)
-    np.testing.assert_allclose(grad, fd, rtol=1e-5)

@@ -7,6 +7,7 @@ import inspect
 import json
 import math
 
+import jax.numpy as jnp
 import numpy as np
 import pytest
 
@@ -222,3 +223,24 @@ def test_fitted_model_shortens_the_lubrication_range_to_the_box():
     check_box(scene, fitted, "test")  # fits
     with pytest.raises(ValueError, match="too small for the lubrication range"):
         check_box(scene, jaxsd.StokesianDynamics(), "test")
+
+
+def test_batches_group_pad_and_drop(monkeypatch):
+    """The dilute runs go in groups of e7.GROUP (the last padded with its last start, one
+    program shape), their members in order, the padding dropped, shared leaves kept."""
+    calls = []
+
+    def recorder(scene, group, **options):
+        calls.append(np.asarray(group))
+        return dict(x=jnp.asarray(group[:, 0, 0]) * 2.0, shared=jnp.asarray(7.0), **options)
+
+    monkeypatch.setattr(e7, "simulate_batch", recorder)
+    starts = np.arange(18.0).reshape(6, 3)
+    out = e7._batches(None, starts, "test", t1=1.0)
+    assert [c.shape for c in calls] == [(4, 1, 3), (4, 1, 3)]
+    np.testing.assert_array_equal(calls[1][:, 0], starts[[4, 5, 5, 5]])  # padded
+    np.testing.assert_array_equal(out["x"], 2.0 * starts[:, 0])
+    assert float(out["shared"]) == 7.0 and out["t1"] == 1.0
+    calls.clear()
+    e7._batches(None, starts[:2], "test")  # fewer than a group: one group, no padding
+    assert [c.shape for c in calls] == [(2, 1, 3)]

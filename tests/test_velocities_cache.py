@@ -119,11 +119,21 @@ def test_simulate_prepares_a_bed_once(monkeypatch):
         jaxsd.simulate(other, t1=0.5, model=MODEL)
     assert len(preparations) == 2 and len(_velocities._CACHES) == 2
 
+    # inside jax.jit the bed is traced: prepared in the caller's program, nothing kept
+    def traced(bed):
+        return jaxsd.simulate(jaxsd.Scene(mobile=[[-3.0, 1.0, 0.0]], fixed=bed), t1=0.5,
+                              model=MODEL)  # fmt: skip
+
+    with pytest.raises(_Reached):
+        jax.jit(traced)(jnp.asarray(BED))
+    assert len(_velocities._CACHES) == 2
+    assert isinstance(jax.tree_util.tree_leaves(given[-1])[0], jax.core.Tracer)
+
 
 @pytest.mark.tier2  # a trajectory compilation (~25 s cold at the suite's -O0)
 def test_trajectories_on_one_bed_share_its_preparation():
     """The remembered preparation gives the numbers of a fresh one, bit for bit (that
-    jax.jit keeps nothing: the gradient test below)."""
+    jax.jit keeps nothing: the first tier's recorder test)."""
     _velocities._CACHES.clear()
     run = lambda start: jaxsd.simulate(_scene(start), t1=0.5, model=MODEL)  # noqa: E731
     run([[-3.0, 1.0, 0.0]])
@@ -152,29 +162,35 @@ def test_a_bed_prepared_for_another_strategy_is_not_used():
     assert _dynamics._same(jaxsd.StokesianDynamics(level="F"), jaxsd.StokesianDynamics("F"))
 
 
-@pytest.mark.tier2  # three gradient compilations: ~30-70 s on 2 cores
+@pytest.mark.tier2  # a gradient and a vmapped run compiled: ~25 s on 2 cores
 def test_a_gradient_with_respect_to_the_start_prepares_the_bed_eagerly():
     """Under jax.grad (or vmap) of a run whose start, not its bed, is the input, the
-    concrete bed is prepared outside the differentiated program and kept; the gradient
-    is the one with the preparation traced inside a jit."""
+    concrete bed is prepared outside the differentiated program and kept, and the gradient
+    is right: it matches central differences of the vmapped runs (rtol 1e-10, where the
+    differences are not noise), through a stop condition's event. (That a bed traced
+    inside jax.jit is prepared in the program is the first tier's recorder test; a jitted
+    gradient through a prepared-inside bed is tests/test_gradients.py's.)"""
     _velocities._CACHES.clear()
 
     def end_y(d, bed=BED):
         scene = jaxsd.Scene(mobile=jnp.array([[-3.0, 0.5, 0.0]]) + d * jnp.array([0, 1, 0]),
                             fixed=jnp.asarray(bed))  # fmt: skip
-        return jaxsd.simulate(scene, t1=0.5, model=MODEL, planar=True).position[-1, 0, 1]
+        # a stop plane the run does not reach: its event is differentiated through too
+        run = jaxsd.simulate(scene, t1=0.5, model=MODEL, planar=True, rtol=1e-10, atol=1e-12,
+                             stop=jaxsd.CrossPlane(100.0))  # fmt: skip
+        return run.position[-1, 0, 1]
 
-    eager = jax.grad(end_y)(0.25)
+    d, h = 0.25, 1e-5
+    eager = jax.grad(end_y)(d)
     assert len(_velocities._CACHES) == 1
     (cache,) = _velocities._CACHES.values()
     assert _velocities._is_concrete(cache)
-    ends = jax.vmap(end_y)(jnp.array([0.25, 0.5]))  # the same bed under vmap: kept
+    ends = jax.vmap(end_y)(jnp.array([d - h, d + h, d]))  # the same bed under vmap: kept
     assert len(_velocities._CACHES) == 1
-    # inside jax.jit the bed is traced: prepared in the program, nothing kept
-    inside = jax.jit(jax.grad(lambda d: end_y(d, jnp.asarray(BED) + 0.0)))(0.25)
-    assert len(_velocities._CACHES) == 1
-    np.testing.assert_allclose(float(eager), float(inside), rtol=1e-12)
-    np.testing.assert_allclose(float(ends[0]), float(end_y(0.25)), rtol=1e-12)
+    fd = (float(ends[1]) - float(ends[0])) / (2 * h)
+    assert abs(fd) > 0.01  # a slope worth comparing
+    np.testing.assert_allclose(float(eager), fd, rtol=1e-5)
+    np.testing.assert_allclose(float(ends[2]), float(end_y(d)), rtol=1e-12)
 
 
 def test_a_contact_model_is_keyed_by_its_values():
