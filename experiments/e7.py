@@ -115,6 +115,14 @@ class Config:
         crowd_ratio: their a_p / a_bed.
         crowd_transits: the crowd's run lasts this many times ``cells`` box lengths at the
             superficial speed (or until every sphere is slow, ``Trapped``).
+        crowd_rtol, crowd_atol: the crowd run's error tolerances. A step's position error
+            is held to atol + rtol |x| in the box's unwrapped coordinates, so at the
+            default rtol 1e-6 a sphere some 15 radii from the origin moves with ~1.5e-5
+            of allowed error: half the contact layer delta a_p = 3e-5 of two mobile spheres
+            pressed together between bed spheres. The medium run's crowd ended so, by the
+            overlap stop (two held spheres jammed, their gap -1e-3 at t = 18.2); restarted
+            at t = 17.0 from its saved state it overlaps again at rtol 1e-6 and keeps the
+            gap at 7.2e-5 at rtol = atol = 1e-9 (2x the steps; experiments/README.md, E7).
     """
 
     n: int = 64
@@ -140,6 +148,8 @@ class Config:
     crowd: int = 50
     crowd_ratio: float = 0.3
     crowd_transits: float = 3.0
+    crowd_rtol: float = 1e-9
+    crowd_atol: float = 1e-9
 
 
 QUICK = Config(n=16, lubrication_range=2.5, radius_ratios=(0.3, 0.6), starts=2, cells=2,
@@ -534,7 +544,8 @@ def crowd_run(bed: Scene, net: pn.PoreNetwork, config: Config, model, rng) -> di
     trajectory = jax.block_until_ready(
         simulate(scene, t1=t1, ts=ts, model=model,
                  stop=Trapped(config.trapped_speed, config.trapped_duration),
-                 contact=CONTACT, max_steps=config.max_steps)
+                 contact=CONTACT, max_steps=config.max_steps, rtol=config.crowd_rtol,
+                 atol=config.crowd_atol)
     )  # fmt: skip
     wall = time.perf_counter() - clock
     times, position = trajectory_path(trajectory)
@@ -645,10 +656,11 @@ def run(out: Path, quick: bool = False, config: Config | None = None, medium: bo
     _save_paths(out / "trajectories.npz", paths)
     n_runs = sum(c["trajectories"] for c in cases)
     # The cost, without the first case (it compiles the solve): seconds per solver step of
-    # one trajectory (a batch runs as long as its longest member), and the steps a passing
-    # sphere takes per cell.
+    # one trajectory (a group of GROUP runs as long as its longest member: _batches), and
+    # the steps a passing sphere takes per cell.
     timed = cases[1:] or cases
-    batch_steps = sum(max(r["steps"] for r in c["runs"]) * len(c["runs"]) for c in timed)
+    batch_steps = sum(max(r["steps"] for r in c["runs"][i : i + GROUP]) * GROUP
+                      for c in timed for i in range(0, len(c["runs"]), GROUP))  # fmt: skip
     per_step = sum(c["wall_s"] for c in timed) / max(1, batch_steps)
     passing = [r["steps"] / r["depth"] for c in cases for r in c["runs"] if r["passed"]]
     summary = dict(

@@ -244,3 +244,22 @@ def test_batches_group_pad_and_drop(monkeypatch):
     calls.clear()
     e7._batches(None, starts[:2], "test")  # fewer than a group: one group, no padding
     assert [c.shape for c in calls] == [(2, 1, 3)]
+
+
+def test_crowd_runs_at_its_own_tolerances(monkeypatch, bed):
+    """The crowd's simulate gets Config.crowd_rtol / crowd_atol (a jammed pair at the
+    default rtol 1e-6 ends by the overlap stop: docs/physics.md, "Contact")."""
+    seen = {}
+
+    class Stop(Exception):
+        pass
+
+    def recorder(scene, **options):
+        seen.update(options)
+        raise Stop
+
+    monkeypatch.setattr(e7, "simulate", recorder)
+    config = dataclasses.replace(e7.QUICK, crowd=2)
+    with pytest.raises(Stop):
+        e7.crowd_run(bed, None, config, jaxsd.RotnePragerYamakawa(), np.random.default_rng(0))
+    assert seen["rtol"] == config.crowd_rtol == 1e-9 and seen["atol"] == config.crowd_atol
