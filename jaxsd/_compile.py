@@ -26,6 +26,7 @@ lubrication compiles for seconds and then runs in a fraction of one. Two measure
 from __future__ import annotations
 
 import functools
+import math
 import os
 import sys
 import threading
@@ -34,10 +35,18 @@ from pathlib import Path
 
 import equinox as eqx
 import jax
+import numpy as np
 
 from ._executables import EXECUTABLES
 
-__all__ = ["jit", "setup_compilation", "default_cache_dir", "COMPILER_OPTIONS", "options_for"]
+__all__ = [
+    "jit",
+    "setup_compilation",
+    "default_cache_dir",
+    "COMPILER_OPTIONS",
+    "options_for",
+    "compile_beside",
+]
 
 #: XLA options of jaxsd's compilations for scenes larger than :data:`SMALL_SCENE` and
 #: those that take no scene (module docstring). The optimisation level is XLA's default,
@@ -201,10 +210,76 @@ def jit(fun=None, *, what: str | None = None, persist: bool = False, **kwargs):
             seen.add(key)
         return out
 
+    def warm(*args):
+        """Trace and compile ``fun`` for ``args``, in which ``jax.ShapeDtypeStruct`` leaves
+        stand for arrays still being computed (:func:`compile_beside`); a later call of
+        those shapes then finds the program compiled. Only at top level, without the
+        executable cache (which compiles through a path of its own), for a signature not
+        compiled before, and where the stand-ins are small (they are made as zeros)."""
+        if not _at_top_level() or (persist and EXECUTABLES.directory is not None):
+            return
+        leaves = jax.tree_util.tree_leaves(args)
+        stand_ins = [x for x in leaves if isinstance(x, jax.ShapeDtypeStruct)]
+        if sum(math.prod(x.shape) * x.dtype.itemsize for x in stand_ins) > WARM_BYTES:
+            return
+        args = jax.tree_util.tree_map(_stand_in, args)
+        key = _signature(args, {})
+        if key is None or key in seen:
+            return
+        with _Notice(what or "jaxsd"):
+            tops[id(options_for(args))].lower(*args).compile()
+        seen.add(key)
+
     call.lower = lambda *args, **kw: (
         tops[id(options_for(args))] if _at_top_level() else nested
     ).lower(*args, **kw)
+    call.warm = warm
     return call
+
+
+#: The most bytes of stand-in zeros :func:`jit`'s ``warm`` makes (a small bed's prepared
+#: factorisation is kilobytes to a few megabytes; larger beds compile one after the other).
+WARM_BYTES = 64 * 2**20
+
+
+def _stand_in(x):
+    """Zeros of a ``jax.ShapeDtypeStruct``'s shape and dtype; other leaves as they are.
+    (A weakly typed leaf would get a strongly typed stand-in, and its real call compile
+    anew: slower, not wrong. A bed's preparation has none.)"""
+    return np.zeros(x.shape, x.dtype) if isinstance(x, jax.ShapeDtypeStruct) else x
+
+
+def compile_beside(fun, args: tuple, then):
+    """``fun(*args)`` (a :func:`jit` at top level) whose program XLA compiles on a second
+    thread while ``then(avals)`` runs on this one, with ``avals`` the shapes and dtypes of
+    the result (``jax.ShapeDtypeStruct`` leaves): ``then`` traces and compiles the program
+    that takes the result (:func:`jit`'s ``warm``). Tracing holds Python's lock, XLA's
+    compilation does not, so on two cores the bed factorisation compiles while the solve
+    that uses it is traced, instead of before (``benchmarks/README.md``, "Compile time").
+    Any failure on the way falls back to plain ``fun(*args)`` (an error in ``then``
+    reappears, with its usual message, when its program is called)."""
+    try:
+        lowered = fun.lower(*args)
+        marker, dynamic, static = lowered.lowered.out_info  # equinox's filter_jit output
+        avals = eqx.combine(dynamic, static.value)
+    except Exception:  # noqa: BLE001 - another equinox or JAX: no overlap, same result
+        return fun(*args)
+    worker = threading.Thread(target=_compile_quietly, args=(lowered,), daemon=True)
+    worker.start()
+    try:
+        then(avals)
+    except Exception:  # noqa: BLE001 - raised again, with its context, by the real call
+        pass
+    finally:
+        worker.join()
+    return fun(*args)
+
+
+def _compile_quietly(lowered) -> None:
+    try:
+        lowered.compile()
+    except Exception:  # noqa: BLE001 - the real call compiles again and raises there
+        pass
 
 
 def default_cache_dir() -> Path:

@@ -509,10 +509,11 @@ def _same(a, b) -> bool:
         return False
 
 
-def _bed_cache(scene, config: _Config, bed: PreparedBed | None):
+def _bed_cache(scene, config: _Config, bed: PreparedBed | None, beside=None):
     """The bed's preparation for a run of ``config``: ``bed``'s where it was made for the
     same model and strategy (else it is not used: a preparation of another strategy would
-    give wrong velocities), else :func:`jaxsd._velocities.prepared_cache`'s."""
+    give wrong velocities), else :func:`jaxsd._velocities.prepared_cache`'s (``beside``:
+    what to trace while a new one compiles)."""
     from ._velocities import prepared_cache
 
     if (
@@ -521,7 +522,7 @@ def _bed_cache(scene, config: _Config, bed: PreparedBed | None):
         and _same(bed.constraint, config.constraint)
     ):
         return bed.cache
-    return prepared_cache(scene, config.model, config.constraint)
+    return prepared_cache(scene, config.model, config.constraint, beside)
 
 
 def _check_stop_spheres(stops, scene) -> None:
@@ -832,9 +833,10 @@ def _simulate(
                      contact=contact)  # fmt: skip
     t0, t1, rtol, atol, ts = _times(t0, t1, rtol, atol, ts)
     _check_memory(scene, config, ts)
-    cache = _bed_cache(scene, config, bed)
-    trajectory = _differentiable(_run, scene, cache, scene.mobile, t0, t1, rtol, atol, ts,
-                                 config)  # fmt: skip
+    # A first run compiles its trajectory program while the bed's factorisation compiles.
+    args = lambda cache: (scene, cache, scene.mobile, t0, t1, rtol, atol, ts, config)  # noqa: E731
+    cache = _bed_cache(scene, config, bed, lambda avals: _run.warm(*args(avals)))
+    trajectory = _differentiable(_run, *args(cache))
     return _maybe_throw(_named(trajectory), throw)
 
 
@@ -912,9 +914,11 @@ def simulate_batch(
                          f"integer, got {batch_size!r}")  # fmt: skip
     if batch_size is not None and batch_size >= positions.shape[0]:
         batch_size = None  # one group of all: the vmapped call itself
-    cache = _bed_cache(scene, config, None)  # once for the whole batch
-    trajectory = _differentiable(_run_batch, scene, cache, positions, t0, t1, rtol, atol, ts,
-                                 config, batch_size)  # fmt: skip
+    # once for the whole batch; its first call compiles the batch program beside it
+    args = lambda cache: (scene, cache, positions, t0, t1, rtol, atol, ts, config,  # noqa: E731
+                          batch_size)  # fmt: skip
+    cache = _bed_cache(scene, config, None, lambda avals: _run_batch.warm(*args(avals)))
+    trajectory = _differentiable(_run_batch, *args(cache))
     return _maybe_throw(_named(trajectory), throw)
 
 

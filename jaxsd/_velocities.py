@@ -11,7 +11,7 @@ import jax.numpy as jnp
 import numpy as np
 from jaxtyping import Array
 
-from ._compile import _at_top_level, _Notice, jit, options_for
+from ._compile import _at_top_level, _Notice, _signature, compile_beside, jit, options_for
 from ._constraint import AbstractConstraint, check_memory, sizes
 from ._contact import AbstractContact
 from ._custom_types import (
@@ -296,6 +296,18 @@ class _Kernel:
         self.compiled = jax.jit(run, compiler_options=options)
         self.compilations = 0  # traces of ``run``: one per new signature
         self.notice = None
+        self.warmed = set()  # signatures compiled ahead by ``warm``
+
+    def warm(self, scene, cache_avals) -> None:
+        """Trace and compile the solve for ``scene`` and a bed preparation of the shapes
+        ``cache_avals`` (``jax.ShapeDtypeStruct`` leaves; :func:`jaxsd._compile.
+        compile_beside`), once per signature: the first call then finds it compiled."""
+        t = _as_float(0.0)
+        key = _signature((scene, cache_avals, t), {})
+        if key is None or key in self.warmed:
+            return
+        self.compiled.lower(scene, cache_avals, t, None).compile()
+        self.warmed.add(key)
 
     def __call__(self, *args):
         try:
@@ -322,8 +334,10 @@ class _Prepared:
     """One prepared bed: the checked strategy, its preparation and its compiled solve."""
 
     def __init__(self, scene, model, constraint):
-        self.cache = _prepare(scene, model, constraint)
         self.kernel = _kernel(model, constraint, options_for((scene,)))
+        # The solve is traced and compiled while the factorisation compiles (two cores).
+        warm = lambda avals: self.kernel.warm(scene, avals)  # noqa: E731
+        self.cache = compile_beside(_prepare, (scene, model, constraint), warm)
 
     def solve(self, scene, t, guess):
         return self.kernel(scene, self.cache, t, guess)
@@ -409,7 +423,7 @@ _CACHES: collections.OrderedDict = collections.OrderedDict()
 _CACHES_SIZE = 4
 
 
-def prepared_cache(scene, model, constraint):
+def prepared_cache(scene, model, constraint, beside=None):
     """``constraint.prepare(scene, model)`` for a model and strategy already resolved and
     checked (``simulate``'s), by the compiled bed factorisation that ``velocities`` uses
     too. For a concrete bed the result is remembered by the bed's values (the last
@@ -418,7 +432,8 @@ def prepared_cache(scene, model, constraint):
     minutes). That holds under ``jax.grad``, ``jax.jvp`` and ``jax.vmap`` of a run whose
     starts, not its bed, are the inputs: the bed is prepared eagerly and the
     differentiated program does not contain its preparation. Under ``jax.jit``, or for a
-    traced bed, it is computed in the caller's trace."""
+    traced bed, it is computed in the caller's trace. ``beside(avals)``: run, at top level,
+    while a new preparation compiles (:func:`jaxsd._compile.compile_beside`)."""
     from ._contact import WithContact
 
     while isinstance(constraint, WithContact):  # a contact model does not enter the bed's
@@ -431,7 +446,11 @@ def prepared_cache(scene, model, constraint):
         # Under grad / jvp / vmap a call whose inputs are all concrete is evaluated as is
         # (no tangent, no batch axis): with the mobile centres and loads, the inputs those
         # transformations trace, replaced by concrete zeros, the preparation is concrete.
-        cache = _prepare(_bed_only(scene), model, constraint)
+        args = (_bed_only(scene), model, constraint)
+        if beside is not None and _at_top_level():
+            cache = compile_beside(_prepare, args, beside)
+        else:
+            cache = _prepare(*args)
         if not _is_concrete(cache):  # it was traced after all: computed there, not kept
             return _prepare(scene, model, constraint)
     return _remember(_CACHES, _CACHES_SIZE, key, lambda: cache)

@@ -49,7 +49,9 @@ def test_beds_of_one_shape_share_one_compiled_solve():
     assert len(_velocities._PREPARED) == 2  # two beds prepared ...
     assert len(_velocities._KERNELS) == 1  # ... one solve compiled for both
     (kernel,) = _velocities._KERNELS.values()
-    assert kernel.compilations == 1
+    # compiled once, ahead, while the first bed's factorisation compiled (compile_beside):
+    # the calls found it, the second bed's preparation did not compile it again
+    assert kernel.compilations == 1 and len(kernel.warmed) == 1
     assert not np.allclose(np.asarray(first.velocity), np.asarray(second.velocity))
 
 
@@ -131,12 +133,36 @@ def test_simulate_prepares_a_bed_once(monkeypatch):
 
 
 @pytest.mark.tier2  # a trajectory compilation (~25 s cold at the suite's -O0)
-def test_trajectories_on_one_bed_share_its_preparation():
+def test_trajectories_on_one_bed_share_its_preparation(monkeypatch):
     """The remembered preparation gives the numbers of a fresh one, bit for bit (that
     jax.jit keeps nothing: the first tier's recorder test)."""
+    from jaxsd import _dynamics
+
     _velocities._CACHES.clear()
+    traces, inside, solve_one, beside = (
+        [],
+        [False],
+        _dynamics._solve_one,
+        _velocities.compile_beside,
+    )
+
+    def counted(*args):
+        traces.append(inside[0])
+        return solve_one(*args)
+
+    def flagged(*args):
+        inside[0] = True
+        try:
+            return beside(*args)
+        finally:
+            inside[0] = False
+
+    monkeypatch.setattr(_dynamics, "_solve_one", counted)
+    monkeypatch.setattr(_velocities, "compile_beside", flagged)
     run = lambda start: jaxsd.simulate(_scene(start), t1=0.5, model=MODEL)  # noqa: E731
     run([[-3.0, 1.0, 0.0]])
+    # traced once, while the factorisation compiled (compile_beside); the run found it
+    assert traces == [True]
     again = run([[-4.0, 0.5, 0.0]])
     assert len(_velocities._CACHES) == 1
     _velocities._CACHES.clear()
