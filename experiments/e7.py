@@ -158,7 +158,8 @@ QUICK = Config(n=16, lubrication_range=2.5, radius_ratios=(0.3, 0.6), starts=2, 
 #: ``jaxsd run E7 --medium``: the quick run's bed with capture statistics (five ratios, 24
 #: trajectories each, three cells) and a crowd of 16; the polydisperse bed, as in the quick
 #: run, without SD runs (its box of 16 spheres holds no lubrication range the model allows:
-#: at most 2.23 against the minimum 2.353); about an hour on 2 cores (experiments/README.md).
+#: at most 2.23 against the minimum 2.353); 20-30 min on 2 cores (experiments/README.md;
+#: the crowd at crowd_rtol 1e-9 takes about twice the steps of the recorded run's).
 MEDIUM = dataclasses.replace(QUICK, radius_ratios=(0.15, 0.3, 0.45, 0.6, 0.75), starts=24,
                              cells=3, network_particles=20_000, second_bed_starts=0, crowd=16,
                              crowd_transits=1.25)  # fmt: skip

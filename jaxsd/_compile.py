@@ -260,7 +260,8 @@ def compile_beside(fun, args: tuple, then):
     reappears, with its usual message, when its program is called)."""
     try:
         lowered = fun.lower(*args)
-        marker, dynamic, static = lowered.lowered.out_info  # equinox's filter_jit output
+        # equinox's filter_jit output: (marker, dynamic part, static part)
+        _, dynamic, static = lowered.lowered.out_info
         avals = eqx.combine(dynamic, static.value)
     except Exception:  # noqa: BLE001 - another equinox or JAX: no overlap, same result
         return fun(*args)
